@@ -1,0 +1,18 @@
+//! Huginn's pure core.
+//!
+//! Everything here is plain functions and types over memory: no files, no network, no
+//! clocks, no async runtime. That is what makes it cheap to test exhaustively and safe to
+//! call from any thread of a worker.
+//!
+//! * [`camera`]: the frames Huginn works in (panorama, view camera, world) and the rotations
+//!   between them, view specifications and their pinhole intrinsics.
+//! * [`equirect`]: the mapping between directions and equirectangular pixel coordinates.
+//! * [`projection`]: cutting perspective views out of an equirectangular panorama.
+
+pub mod camera;
+pub mod equirect;
+pub mod projection;
+
+pub use camera::{Intrinsics, ViewSpec, ViewSpecError};
+pub use equirect::{direction_to_pixel, pixel_to_direction};
+pub use projection::{ProjectionError, ProjectionMap, project, render_view};
