@@ -41,7 +41,7 @@ pub enum MediaError {
     #[error("{path}: stereo layout {layout} is not supported (only mono, top-bottom and side-by-side)")]
     UnsupportedStereo { path: PathBuf, layout: String },
 
-    #[error("{path}: the video stream is corrupt: {detail}")]
+    #[error("{path}: corrupt video: {detail}")]
     Corrupt { path: PathBuf, detail: String },
 
     #[error("{path}: the video stops at {decoded_until_s:.2} s but declares {declared_s:.2} s (truncated)")]

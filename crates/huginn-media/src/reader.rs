@@ -55,7 +55,7 @@ pub struct SampledFrame {
     pub image: RgbImage,
 }
 
-fn init_ffmpeg() {
+pub(crate) fn init_ffmpeg() {
     static INIT: Once = Once::new();
     INIT.call_once(|| {
         // Initialisation only registers codecs; it cannot fail in a meaningful way.
@@ -90,9 +90,17 @@ impl VideoReader {
         init_ffmpeg();
         let path = path.as_ref();
         check_file(path)?;
-        let input = ffmpeg::format::input(path).map_err(|e| MediaError::UnrecognisedFormat {
-            path: path.to_owned(),
-            detail: e.to_string(),
+        let input = ffmpeg::format::input(path).map_err(|e| match recognised_container(path) {
+            // The bytes say what container this is, yet it cannot be opened: damaged or
+            // incomplete (an MP4 cut before its index, typically).
+            Some(format) => MediaError::Corrupt {
+                path: path.to_owned(),
+                detail: format!("the {format} container is damaged or incomplete ({e})"),
+            },
+            None => MediaError::UnrecognisedFormat {
+                path: path.to_owned(),
+                detail: e.to_string(),
+            },
         })?;
         let container = input.format().name().to_owned();
         let stream = input.streams().best(media::Type::Video).ok_or_else(|| MediaError::NoVideoStream {
@@ -228,6 +236,40 @@ fn check_file(path: &Path) -> Result<(), MediaError> {
     Ok(())
 }
 
+/// The container FFmpeg recognises from the file's first bytes alone, ignoring its name.
+fn recognised_container(path: &Path) -> Option<String> {
+    use ffmpeg::ffi::{AVPROBE_PADDING_SIZE, AVProbeData, av_probe_input_format2};
+    use std::io::Read;
+    const PROBE_BYTES: usize = 4096;
+    let mut buf = vec![0u8; PROBE_BYTES + AVPROBE_PADDING_SIZE as usize];
+    let mut file = std::fs::File::open(path).ok()?;
+    let mut filled = 0;
+    while filled < PROBE_BYTES {
+        match file.read(&mut buf[filled..PROBE_BYTES]) {
+            Ok(0) | Err(_) => break,
+            Ok(n) => filled += n,
+        }
+    }
+    // An empty name: the extension must not count as evidence.
+    let name = c"";
+    let mut probe = AVProbeData {
+        filename: name.as_ptr(),
+        buf: buf.as_mut_ptr(),
+        buf_size: filled as i32,
+        mime_type: std::ptr::null(),
+    };
+    let mut score = 0;
+    // SAFETY: `probe` points at a buffer of `filled` bytes followed by the zeroed padding
+    // FFmpeg requires; the returned format is a static FFmpeg descriptor.
+    let format = unsafe { av_probe_input_format2(&mut probe, 1, &mut score) };
+    if format.is_null() || score <= 50 {
+        return None;
+    }
+    // SAFETY: `name` of a registered input format is a static NUL-terminated string.
+    let name = unsafe { std::ffi::CStr::from_ptr((*format).name) };
+    Some(name.to_string_lossy().into_owned())
+}
+
 fn describe_streams(input: &ffmpeg::format::context::Input) -> String {
     let kinds: Vec<String> = input
         .streams()
@@ -356,6 +398,15 @@ pub struct Sampler {
     /// Frame duration estimate, used to decide whether a target past the last frame still
     /// belongs to it.
     frame_period_s: f64,
+}
+
+impl std::fmt::Debug for Sampler {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Sampler")
+            .field("path", &self.reader.info.path)
+            .field("decoded", &self.serial)
+            .finish_non_exhaustive()
+    }
 }
 
 impl Sampler {
