@@ -15,4 +15,4 @@ pub mod projection;
 
 pub use camera::{Intrinsics, ViewSpec, ViewSpecError};
 pub use equirect::{direction_to_pixel, pixel_to_direction};
-pub use projection::{ProjectionError, ProjectionMap, project, render_view};
+pub use projection::{ProjectionError, ProjectionMap, project, render_view, source_coordinates};

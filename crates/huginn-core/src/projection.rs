@@ -50,23 +50,10 @@ impl ProjectionMap {
                 height: pano_height,
             });
         }
-        let k = spec.intrinsics();
-        let rotation = spec.pano_from_camera();
-        let (w, h) = (spec.width as usize, spec.height as usize);
-        let mut taps = vec![
-            Taps {
-                offsets: [0; 4],
-                weights: [0.0; 4],
-            };
-            w * h
-        ];
-        taps.par_chunks_mut(w).enumerate().for_each(|(row, out)| {
-            for (col, tap) in out.iter_mut().enumerate() {
-                let ray = rotation * k.ray(col as f64, row as f64);
-                let (x, y) = direction_to_pixel(&ray, pano_width, pano_height);
-                *tap = bilinear_taps(x, y, pano_width, pano_height);
-            }
-        });
+        let taps = source_coordinates(&spec, pano_width, pano_height)
+            .into_par_iter()
+            .map(|(x, y)| bilinear_taps(x, y, pano_width, pano_height))
+            .collect();
         Ok(Self {
             spec,
             pano_width,
@@ -83,6 +70,22 @@ impl ProjectionMap {
     pub fn panorama_size(&self) -> (u32, u32) {
         (self.pano_width, self.pano_height)
     }
+}
+
+/// Where each pixel of `spec` (row-major) lands in a `pano_width`×`pano_height`
+/// panorama: column and row, pixel centres at integers, columns in [−0.5, W − 0.5].
+pub fn source_coordinates(spec: &ViewSpec, pano_width: u32, pano_height: u32) -> Vec<(f64, f64)> {
+    let k = spec.intrinsics();
+    let rotation = spec.pano_from_camera();
+    let (w, h) = (spec.width as usize, spec.height as usize);
+    let mut coords = vec![(0.0, 0.0); w * h];
+    coords.par_chunks_mut(w).enumerate().for_each(|(row, out)| {
+        for (col, c) in out.iter_mut().enumerate() {
+            let ray = rotation * k.ray(col as f64, row as f64);
+            *c = direction_to_pixel(&ray, pano_width, pano_height);
+        }
+    });
+    coords
 }
 
 /// Bilinear taps at `(x, y)` with py360convert's padding: columns wrap, and the rows just

@@ -1,0 +1,292 @@
+//! The `huginn` command line. Each subcommand is a function over the libraries; this crate
+//! owns argument parsing, progress display and output formatting, nothing else.
+
+use anyhow::{Context, bail};
+use clap::{Args, Parser, Subcommand};
+use huginn_core::{ProjectionMap, ViewSpec, render_view};
+use huginn_media::{VideoReader, is_image_path, load_image, save_image};
+use huginn_synth::{SceneKind, SynthConfig, Truth};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Parser)]
+#[command(name = "huginn", version, about = "Turns 360° videos into posed multi-view training pairs.")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Synthesise a short scene and run the pipeline as far as it exists on it.
+    Demo(DemoArgs),
+    /// Render a synthetic 360° video of a textured scene with known camera poses.
+    Synth(SynthArgs),
+    /// Cut one perspective view out of a panorama image or a video frame.
+    Views(ViewsArgs),
+    /// Print what Huginn reads from a video: codec, size, rate, duration, projection.
+    Probe(ProbeArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct SynthArgs {
+    /// Output folder: video.mp4 and truth.json are written there.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    #[arg(long, default_value_t = 10)]
+    pub fps: u32,
+    /// Panorama width in pixels (height is half).
+    #[arg(long, default_value_t = 2048)]
+    pub width: u32,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// room, street or loop.
+    #[arg(long, default_value = "room", value_parser = parse_kind)]
+    pub scene: SceneKind,
+    /// Add an object that moves on its own.
+    #[arg(long)]
+    pub moving_object: bool,
+    /// Camera height above the floor in metres.
+    #[arg(long, default_value_t = 1.6)]
+    pub camera_height: f64,
+}
+
+fn parse_kind(s: &str) -> Result<SceneKind, String> {
+    s.parse()
+}
+
+#[derive(Debug, Args)]
+pub struct ViewsArgs {
+    /// A panorama image (PNG, JPEG) or a video.
+    pub input: PathBuf,
+    /// Degrees, + turns right.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub yaw: f64,
+    /// Degrees, + looks up.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub pitch: f64,
+    /// Degrees, + turns the camera clockwise about its axis.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub roll: f64,
+    /// Horizontal field of view in degrees.
+    #[arg(long, default_value_t = 90.0)]
+    pub fov: f64,
+    /// Output side in pixels (square).
+    #[arg(long, default_value_t = 512)]
+    pub size: u32,
+    /// Output image (.png or .jpg).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// For a video: the time of the frame, in seconds (the nearest frame is used).
+    #[arg(long)]
+    pub at: Option<f64>,
+}
+
+#[derive(Debug, Args)]
+pub struct ProbeArgs {
+    pub video: PathBuf,
+    /// Print JSON instead of a summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Where to put the synthetic video, its truth and the cut views.
+    #[arg(long, default_value = "huginn-demo")]
+    pub out: PathBuf,
+    #[arg(long, default_value = "room", value_parser = parse_kind)]
+    pub scene: SceneKind,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[arg(long, default_value_t = 6.0)]
+    pub seconds: f64,
+    /// Frames sampled per second of video.
+    #[arg(long, default_value_t = 1.0)]
+    pub rate: f64,
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Demo(args) => demo(&args),
+        Command::Synth(args) => synth(&args),
+        Command::Views(args) => views(&args),
+        Command::Probe(args) => probe(&args),
+    }
+}
+
+fn progress_bar(len: u64, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len);
+    bar.set_style(
+        ProgressStyle::with_template("{msg:>10} [{bar:30}] {pos}/{len} {elapsed_precise}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_message(what.to_owned());
+    bar
+}
+
+fn synth(args: &SynthArgs) -> anyhow::Result<()> {
+    let config = SynthConfig {
+        kind: args.scene,
+        seed: args.seed,
+        seconds: args.seconds,
+        fps: args.fps,
+        width: args.width,
+        moving_object: args.moving_object,
+        camera_height_m: args.camera_height,
+        ..SynthConfig::default()
+    };
+    config.validate()?;
+    let truth = render_scene(&config, &args.out)?;
+    println!(
+        "wrote {} ({} frames, {}×{}, {} fps) and {}",
+        args.out.join("video.mp4").display(),
+        truth.video.frame_count,
+        truth.video.width,
+        truth.video.height,
+        truth.video.fps,
+        args.out.join("truth.json").display()
+    );
+    Ok(())
+}
+
+fn render_scene(config: &SynthConfig, out: &Path) -> anyhow::Result<Truth> {
+    let bar = progress_bar(config.frame_count(), "rendering");
+    let truth = huginn_synth::synthesize(config, out, |done, _| bar.set_position(done))
+        .with_context(|| format!("synthesising a {} scene into {}", config.kind.name(), out.display()))?;
+    bar.finish_and_clear();
+    Ok(truth)
+}
+
+fn views(args: &ViewsArgs) -> anyhow::Result<()> {
+    let spec = ViewSpec {
+        yaw_deg: args.yaw,
+        pitch_deg: args.pitch,
+        roll_deg: args.roll,
+        fov_deg: args.fov,
+        width: args.size,
+        height: args.size,
+    };
+    spec.validate().context("invalid view")?;
+    let pano = if is_image_path(&args.input) {
+        if args.at.is_some() {
+            bail!("{}: --at applies to videos, this is an image", args.input.display());
+        }
+        load_image(&args.input)?
+    } else {
+        VideoReader::open(&args.input)?.frame_at(args.at.unwrap_or(0.0))?.image
+    };
+    let map = ProjectionMap::new(spec, pano.width(), pano.height())?;
+    save_image(&render_view(&pano, &map), &args.out)?;
+    println!("wrote {}", args.out.display());
+    Ok(())
+}
+
+fn probe(args: &ProbeArgs) -> anyhow::Result<()> {
+    let reader = VideoReader::open(&args.video)?;
+    let info = reader.info();
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(info)?);
+        return Ok(());
+    }
+    let opt = |v: Option<f64>, unit: &str| v.map(|v| format!("{v:.3} {unit}")).unwrap_or_else(|| "unknown".into());
+    println!("file        {}", info.path.display());
+    println!("container   {}", info.container);
+    println!("codec       {}", info.codec);
+    println!("frame size  {}×{}", info.frame_width, info.frame_height);
+    println!("frame rate  {}", opt(info.frame_rate, "fps"));
+    println!("duration    {}", opt(info.duration_s, "s"));
+    let p = &info.panorama;
+    println!(
+        "panorama    {}×{} equirectangular{}{}, stereo {:?}",
+        p.width,
+        p.height,
+        if p.projection_assumed { " (assumed: no spherical metadata)" } else { "" },
+        if p.two_to_one { "" } else { ", NOT 2:1 (stretched)" },
+        p.stereo
+    );
+    Ok(())
+}
+
+/// The four headings of PIPELINE.md's default views.
+const DEMO_YAWS: [f64; 4] = [0.0, 90.0, 180.0, 270.0];
+
+fn demo(args: &DemoArgs) -> anyhow::Result<()> {
+    let config = SynthConfig {
+        kind: args.scene,
+        seed: args.seed,
+        seconds: args.seconds,
+        fps: 10,
+        width: 2048,
+        ..SynthConfig::default()
+    };
+    println!(
+        "1. synthesising a {:.0} s {} scene (seed {}) into {}",
+        config.seconds,
+        config.kind.name(),
+        config.seed,
+        args.out.display()
+    );
+    let truth = render_scene(&config, &args.out)?;
+    let video = args.out.join("video.mp4");
+    let reader = VideoReader::open(&video)?;
+    let info = reader.info().clone();
+    println!(
+        "2. decoding {} ({}, {}×{}, {:.2} s) at {} frame(s) per second",
+        video.display(),
+        info.codec,
+        info.frame_width,
+        info.frame_height,
+        info.duration_s.unwrap_or(f64::NAN),
+        args.rate
+    );
+    let views_dir = args.out.join("views");
+    std::fs::create_dir_all(&views_dir).with_context(|| format!("creating {}", views_dir.display()))?;
+    let specs: Vec<ViewSpec> = DEMO_YAWS.iter().map(|&yaw| ViewSpec::square(yaw, 0.0, 90.0, 512)).collect();
+    let maps = specs
+        .iter()
+        .map(|s| ProjectionMap::new(*s, info.panorama.width, info.panorama.height))
+        .collect::<Result<Vec<_>, _>>()?;
+    println!("3. cutting views at yaw 0/90/180/270 (90° FOV, 512 px) and checking them against the renderer");
+    println!();
+    println!(
+        "{:>5} {:>7} {:>24} {:>8}  {}",
+        "frame", "time s", "camera position (m)", "heading", "photometric error per view (mean |Δ| of 255)"
+    );
+    let mut worst = 0.0f64;
+    let mut count = 0;
+    for frame in reader.sample(args.rate)? {
+        let frame = frame?;
+        let truth_frame = truth.frame_nearest(frame.time_s);
+        let mut errors = Vec::new();
+        for (spec, map) in specs.iter().zip(&maps) {
+            let cut = render_view(&frame.image, map);
+            let direct = truth.render_view(truth_frame, spec);
+            let err = huginn_synth::mean_absolute_error(&cut, &direct);
+            worst = worst.max(err);
+            errors.push(format!("{err:5.2}"));
+            save_image(&cut, views_dir.join(format!("f{:03}_yaw{:03.0}.png", frame.index, spec.yaw_deg)))?;
+        }
+        let p = truth_frame.position_m;
+        println!(
+            "{:>5} {:>7.2} {:>24} {:>7.1}°  {}",
+            frame.index,
+            frame.time_s,
+            format!("({:.2}, {:.2}, {:.2})", p[0], p[1], p[2]),
+            truth_frame.heading_deg,
+            errors.join("  ")
+        );
+        count += 1;
+    }
+    println!();
+    println!(
+        "{count} frames, {} views written to {}; worst view error {worst:.2}/255 (H.264 and resampling).",
+        count * specs.len(),
+        views_dir.display()
+    );
+    println!("Pair search, poses and storage arrive with the mining issues; `huginn eval` will score them here.");
+    Ok(())
+}

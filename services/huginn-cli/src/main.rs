@@ -1,0 +1,20 @@
+//! `huginn`: parse the command line, set up logging, hand over to the library.
+
+use clap::Parser;
+
+fn main() -> std::process::ExitCode {
+    let cli = huginn::Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("HUGINN_LOG").unwrap_or_else(|_| "warn,ort=warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match huginn::run(cli) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("huginn: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
