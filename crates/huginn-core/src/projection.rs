@@ -23,12 +23,31 @@ pub enum ProjectionError {
     PanoramaSize { width: u32, height: u32 },
 }
 
-/// Four source pixels and their weights for one output pixel.
+/// Fixed-point precision of the sample position: 1/128 of a pixel. The four bilinear
+/// weights then fit in an `i16` (at most 128² = 16384) and the products in an `i32`, which
+/// is what lets the x86-64 path blend a whole pixel in two SSE2 multiply-adds; the portable
+/// path computes the same integers, so every platform renders identical bytes.
+const FRAC_BITS: u32 = 7;
+const ONE: u32 = 1 << FRAC_BITS;
+
+/// One output pixel's sample: the byte offset of its top-left source pixel and the
+/// fractional position inside the 2×2 neighbourhood. Eight bytes, because rendering is
+/// bound by how fast the map streams through memory.
+#[derive(Debug, Clone, Copy, Default)]
+struct Tap {
+    offset: u32,
+    fx: u16,
+    fy: u16,
+}
+
+/// A sample whose neighbours are not simply right and below (across the seam or a pole), or
+/// that is too near the end of the buffer for the fast path's four-byte reads.
 #[derive(Debug, Clone, Copy)]
-struct Taps {
-    /// Byte offsets of the RGB triplets in the panorama buffer.
+struct EdgeTap {
+    pixel: u32,
     offsets: [u32; 4],
-    weights: [f32; 4],
+    fx: u16,
+    fy: u16,
 }
 
 /// The precomputed geometry of one view over panoramas of one size.
@@ -37,7 +56,10 @@ pub struct ProjectionMap {
     spec: ViewSpec,
     pano_width: u32,
     pano_height: u32,
-    taps: Vec<Taps>,
+    taps: Vec<Tap>,
+    /// Pixels whose 2×2 neighbourhood wraps; their entry in `taps` reads a harmless pixel
+    /// and is overwritten from here.
+    edges: Vec<EdgeTap>,
 }
 
 impl ProjectionMap {
@@ -50,15 +72,44 @@ impl ProjectionMap {
                 height: pano_height,
             });
         }
-        let taps = source_coordinates(&spec, pano_width, pano_height)
-            .into_par_iter()
-            .map(|(x, y)| bilinear_taps(x, y, pano_width, pano_height))
-            .collect();
+        let coords = source_coordinates(&spec, pano_width, pano_height);
+        let (w, h) = (pano_width as i64, pano_height as i64);
+        let mut taps = vec![Tap::default(); coords.len()];
+        let mut edges = Vec::new();
+        for (pixel, ((x, y), tap)) in coords.iter().zip(taps.iter_mut()).enumerate() {
+            let (x0, y0) = (x.floor(), y.floor());
+            let fx = ((x - x0) * ONE as f64).round() as u16;
+            let fy = ((y - y0) * ONE as f64).round() as u16;
+            let (x0, y0) = (x0 as i64, y0 as i64);
+            // The fast path reads each source pixel as four bytes: the bottom-right one must
+            // not be the buffer's last pixel.
+            let fits = ((y0 + 1) * w + x0 + 1) * 3 + 4 <= w * h * 3;
+            if x0 >= 0 && x0 + 1 < w && y0 >= 0 && y0 + 1 < h && fits {
+                *tap = Tap {
+                    offset: ((y0 * w + x0) * 3) as u32,
+                    fx,
+                    fy,
+                };
+            } else {
+                edges.push(EdgeTap {
+                    pixel: pixel as u32,
+                    offsets: [
+                        wrapped_offset(x0, y0, w, h),
+                        wrapped_offset(x0 + 1, y0, w, h),
+                        wrapped_offset(x0, y0 + 1, w, h),
+                        wrapped_offset(x0 + 1, y0 + 1, w, h),
+                    ],
+                    fx,
+                    fy,
+                });
+            }
+        }
         Ok(Self {
             spec,
             pano_width,
             pano_height,
             taps,
+            edges,
         })
     }
 
@@ -88,32 +139,80 @@ pub fn source_coordinates(spec: &ViewSpec, pano_width: u32, pano_height: u32) ->
     coords
 }
 
-/// Bilinear taps at `(x, y)` with py360convert's padding: columns wrap, and the rows just
-/// beyond the poles are the pole rows shifted by half the width.
-fn bilinear_taps(x: f64, y: f64, width: u32, height: u32) -> Taps {
-    let (w, h) = (width as i64, height as i64);
-    let x0 = x.floor();
-    let y0 = y.floor();
-    let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
-    let (x0, y0) = (x0 as i64, y0 as i64);
-    let offset = |col: i64, row: i64| -> u32 {
-        let (col, row) = if row < 0 {
-            (col + w / 2, 0)
-        } else if row >= h {
-            (col + w / 2, h - 1)
-        } else {
-            (col, row)
-        };
-        ((row * w + col.rem_euclid(w)) * 3) as u32
+/// Byte offset of pixel (col, row) with py360convert's padding: columns wrap, and the rows
+/// just beyond the poles are the pole rows shifted by half the width.
+fn wrapped_offset(col: i64, row: i64, w: i64, h: i64) -> u32 {
+    let (col, row) = if row < 0 {
+        (col + w / 2, 0)
+    } else if row >= h {
+        (col + w / 2, h - 1)
+    } else {
+        (col, row)
     };
-    Taps {
-        offsets: [
-            offset(x0, y0),
-            offset(x0 + 1, y0),
-            offset(x0, y0 + 1),
-            offset(x0 + 1, y0 + 1),
-        ],
-        weights: [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy],
+    ((row * w + col.rem_euclid(w)) * 3) as u32
+}
+
+/// The four bilinear weights of a fractional position; they sum to ONE².
+#[inline(always)]
+fn weights(fx: u16, fy: u16) -> [u32; 4] {
+    let (fx, fy) = (fx as u32, fy as u32);
+    [(ONE - fx) * (ONE - fy), fx * (ONE - fy), (ONE - fx) * fy, fx * fy]
+}
+
+const ROUND: u32 = 1 << (2 * FRAC_BITS - 1);
+
+/// Bilinear blend of four RGB pixels in fixed point, rounded to nearest.
+#[inline(always)]
+fn blend(src: &[u8], offsets: [usize; 4], fx: u16, fy: u16) -> [u8; 3] {
+    let w = weights(fx, fy);
+    let [a, b, c, d] = offsets.map(|o| &src[o..o + 3]);
+    std::array::from_fn(|i| {
+        let sum = a[i] as u32 * w[0] + b[i] as u32 * w[1] + c[i] as u32 * w[2] + d[i] as u32 * w[3];
+        ((sum + ROUND) >> (2 * FRAC_BITS)) as u8
+    })
+}
+
+/// One output row from its taps (all interior: right and below neighbours exist).
+#[cfg(not(target_arch = "x86_64"))]
+fn render_row(src: &[u8], stride: usize, row: &mut [u8], taps: &[Tap]) {
+    for (px, tap) in row.chunks_exact_mut(3).zip(taps) {
+        let o = tap.offset as usize;
+        px.copy_from_slice(&blend(src, [o, o + 3, o + stride, o + stride + 3], tap.fx, tap.fy));
+    }
+}
+
+/// The same blend with SSE2, which every x86-64 has: each pixel's four neighbours are widened
+/// to 16 bits, paired top with bottom, and multiply-added against their weights.
+#[cfg(target_arch = "x86_64")]
+fn render_row(src: &[u8], stride: usize, row: &mut [u8], taps: &[Tap]) {
+    // SAFETY: SSE2 is part of the x86-64 baseline: every x86-64 CPU has it.
+    unsafe { render_row_sse2(src, stride, row, taps) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "sse2")]
+fn render_row_sse2(src: &[u8], stride: usize, row: &mut [u8], taps: &[Tap]) {
+    use std::arch::x86_64::*;
+    let zero = _mm_setzero_si128();
+    let round = _mm_set1_epi32(ROUND as i32);
+    for (px, tap) in row.chunks_exact_mut(3).zip(taps) {
+        // One bounds check for the whole 2×2 neighbourhood; the four reads inside it are
+        // provably in range.
+        let window = &src[tap.offset as usize..tap.offset as usize + stride + 7];
+        let load = |o: usize| -> __m128i {
+            let bytes: [u8; 4] = window[o..o + 4].try_into().expect("four bytes");
+            _mm_unpacklo_epi8(_mm_cvtsi32_si128(i32::from_le_bytes(bytes)), zero)
+        };
+        let (a, b) = (load(0), load(3));
+        let (c, d) = (load(stride), load(stride + 3));
+        let w = weights(tap.fx, tap.fy);
+        // Lanes (a_r c_r a_g c_g …) · (w00 w10 w00 w10 …) + (b_r d_r …) · (w01 w11 …).
+        let left = _mm_madd_epi16(_mm_unpacklo_epi16(a, c), _mm_set1_epi32((w[0] | w[2] << 16) as i32));
+        let right = _mm_madd_epi16(_mm_unpacklo_epi16(b, d), _mm_set1_epi32((w[1] | w[3] << 16) as i32));
+        let sum = _mm_srli_epi32::<{ 2 * FRAC_BITS as i32 }>(_mm_add_epi32(_mm_add_epi32(left, right), round));
+        let packed = _mm_packus_epi16(_mm_packs_epi32(sum, zero), zero);
+        let rgb = (_mm_cvtsi128_si32(packed) as u32).to_le_bytes();
+        px.copy_from_slice(&rgb[..3]);
     }
 }
 
@@ -129,24 +228,17 @@ pub fn render_view(pano: &RgbImage, map: &ProjectionMap) -> RgbImage {
         "projection map made for another panorama size"
     );
     let src = pano.as_raw().as_slice();
+    let stride = map.pano_width as usize * 3;
     let (w, h) = (map.spec.width, map.spec.height);
     let mut out = vec![0u8; w as usize * h as usize * 3];
     out.par_chunks_mut(w as usize * 3)
         .zip(map.taps.par_chunks(w as usize))
-        .for_each(|(row, taps)| {
-            for (px, tap) in row.chunks_exact_mut(3).zip(taps) {
-                let mut acc = [0.0f32; 3];
-                for (offset, weight) in tap.offsets.iter().zip(tap.weights) {
-                    let o = *offset as usize;
-                    acc[0] += src[o] as f32 * weight;
-                    acc[1] += src[o + 1] as f32 * weight;
-                    acc[2] += src[o + 2] as f32 * weight;
-                }
-                for (dst, v) in px.iter_mut().zip(acc) {
-                    *dst = (v + 0.5) as u8;
-                }
-            }
-        });
+        .for_each(|(row, taps)| render_row(src, stride, row, taps));
+    for e in &map.edges {
+        let o = e.offsets.map(|o| o as usize);
+        let at = e.pixel as usize * 3;
+        out[at..at + 3].copy_from_slice(&blend(src, o, e.fx, e.fy));
+    }
     RgbImage::from_raw(w, h, out).expect("buffer sized from the view spec")
 }
 
