@@ -283,9 +283,17 @@ mod tests {
     fn wraps_across_the_seam_without_a_visible_line() {
         // Left half red, right half blue: looking backwards (yaw 180) the seam is the middle
         // of the view and must blend, not jump to a third colour.
-        let pano = RgbImage::from_fn(400, 200, |c, _| if c < 200 { Rgb([255, 0, 0]) } else { Rgb([0, 0, 255]) });
+        let pano = RgbImage::from_fn(
+            400,
+            200,
+            |c, _| if c < 200 { Rgb([255, 0, 0]) } else { Rgb([0, 0, 255]) },
+        );
         let view = project(&pano, ViewSpec::square(180.0, 0.0, 90.0, 101)).unwrap();
-        assert_eq!(view.get_pixel(0, 50).0, [0, 0, 255], "left of the seam is the right edge of the pano");
+        assert_eq!(
+            view.get_pixel(0, 50).0,
+            [0, 0, 255],
+            "left of the seam is the right edge of the pano"
+        );
         assert_eq!(view.get_pixel(100, 50).0, [255, 0, 0]);
         for px in view.pixels() {
             assert_eq!(px.0[1], 0);

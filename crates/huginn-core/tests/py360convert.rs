@@ -105,9 +105,7 @@ fn views_of_the_street_panoramas_agree_with_py360convert() {
             // Pixels: the views themselves, within one level everywhere. The mean is not 0
             // because Huginn blends at 1/128 px in fixed point (py360convert in float64), so
             // a few pixels round the other way.
-            let theirs: RgbImage = image::open(dir.path().join(format!("view_{i}.png")))
-                .unwrap()
-                .to_rgb8();
+            let theirs: RgbImage = image::open(dir.path().join(format!("view_{i}.png"))).unwrap().to_rgb8();
             let ours = render_view(&pano, &ProjectionMap::new(spec, w, h).unwrap());
             let diffs: Vec<u8> = ours
                 .as_raw()

@@ -19,7 +19,9 @@ fn make_clip(path: &Path, width: u32, height: u32) {
     let source = format!("testsrc2=size={width}x{height}:rate=30,noise=alls=12:allf=t");
     let ok = Command::new("ffmpeg")
         .args(["-v", "error", "-y", "-f", "lavfi", "-i", &source, "-t", "10"])
-        .args(["-c:v", "libx264", "-preset", "veryfast", "-crf", "23", "-pix_fmt", "yuv420p"])
+        .args([
+            "-c:v", "libx264", "-preset", "veryfast", "-crf", "23", "-pix_fmt", "yuv420p",
+        ])
         .arg(path)
         .status()
         .expect("the ffmpeg command line")
@@ -34,7 +36,11 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn time_huginn(path: &Path) -> (f64, usize) {
     let start = Instant::now();
-    let frames = VideoReader::open(path).unwrap().sample(1.0).unwrap().map(|f| f.unwrap()).count();
+    let mut frames = 0;
+    for frame in VideoReader::open(path).unwrap().sample(1.0).unwrap() {
+        std::hint::black_box(frame.unwrap());
+        frames += 1;
+    }
     (start.elapsed().as_secs_f64(), frames)
 }
 

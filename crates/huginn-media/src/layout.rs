@@ -21,9 +21,13 @@ pub enum DeclaredProjection {
     Equirectangular,
     /// Equirectangular cropped to part of the sphere; bounds are 0.32 fixed-point fractions
     /// cut from the left, top, right and bottom.
-    EquirectangularTile { bounds: [u32; 4] },
+    EquirectangularTile {
+        bounds: [u32; 4],
+    },
     Cubemap,
-    Other { code: i32 },
+    Other {
+        code: i32,
+    },
 }
 
 /// Spherical metadata as declared by the file.
@@ -147,11 +151,19 @@ mod tests {
     #[test]
     fn cube_maps_cropped_equirect_and_odd_stereo_are_refused() {
         let p = Path::new("cube.mp4");
-        let e = panorama_layout(p, 3072, 2048, Some(&meta(DeclaredProjection::Cubemap)), &StereoLayout::Mono)
-            .unwrap_err();
+        let e = panorama_layout(
+            p,
+            3072,
+            2048,
+            Some(&meta(DeclaredProjection::Cubemap)),
+            &StereoLayout::Mono,
+        )
+        .unwrap_err();
         assert!(matches!(e, MediaError::UnsupportedProjection { .. }) && !e.is_retryable());
         assert!(e.to_string().contains("cube.mp4") && e.to_string().contains("cube map"));
-        let tile = meta(DeclaredProjection::EquirectangularTile { bounds: [0, 1 << 30, 0, 1 << 30] });
+        let tile = meta(DeclaredProjection::EquirectangularTile {
+            bounds: [0, 1 << 30, 0, 1 << 30],
+        });
         assert!(panorama_layout(p, 100, 50, Some(&tile), &StereoLayout::Mono).is_err());
         let full_tile = meta(DeclaredProjection::EquirectangularTile { bounds: [0; 4] });
         assert!(panorama_layout(p, 100, 50, Some(&full_tile), &StereoLayout::Mono).is_ok());

@@ -53,7 +53,10 @@ pub fn save_image(image: &RgbImage, path: impl AsRef<Path>) -> Result<(), MediaE
 /// Whether a path looks like a still image rather than a video, by extension.
 pub fn is_image_path(path: &Path) -> bool {
     matches!(
-        path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref(),
+        path.extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase())
+            .as_deref(),
         Some("png" | "jpg" | "jpeg")
     )
 }

@@ -8,12 +8,12 @@
 
 use crate::error::MediaError;
 use crate::layout::{DeclaredProjection, PanoramaLayout, SphericalMetadata, StereoLayout, panorama_layout};
-use ffmpeg_next as ffmpeg;
 use ffmpeg::codec::packet::side_data::Type as SideDataType;
 use ffmpeg::format::Pixel;
 use ffmpeg::software::scaling;
 use ffmpeg::util::frame::video::Video as VideoFrame;
 use ffmpeg::{Packet, Rational, media};
+use ffmpeg_next as ffmpeg;
 use image::RgbImage;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -79,7 +79,9 @@ pub struct VideoReader {
 
 impl std::fmt::Debug for VideoReader {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("VideoReader").field("info", &self.info).finish_non_exhaustive()
+        f.debug_struct("VideoReader")
+            .field("info", &self.info)
+            .finish_non_exhaustive()
     }
 }
 
@@ -103,10 +105,13 @@ impl VideoReader {
             },
         })?;
         let container = input.format().name().to_owned();
-        let stream = input.streams().best(media::Type::Video).ok_or_else(|| MediaError::NoVideoStream {
-            path: path.to_owned(),
-            streams: describe_streams(&input),
-        })?;
+        let stream = input
+            .streams()
+            .best(media::Type::Video)
+            .ok_or_else(|| MediaError::NoVideoStream {
+                path: path.to_owned(),
+                streams: describe_streams(&input),
+            })?;
         // Image demuxers present a picture as a one-frame video; that is not footage.
         if container.ends_with("_pipe") || container == "image2" {
             return Err(MediaError::StillImage {
@@ -125,10 +130,11 @@ impl VideoReader {
                 codec,
             });
         }
-        let mut context = ffmpeg::codec::context::Context::from_parameters(params).map_err(|e| MediaError::Corrupt {
-            path: path.to_owned(),
-            detail: format!("bad codec parameters: {e}"),
-        })?;
+        let mut context =
+            ffmpeg::codec::context::Context::from_parameters(params).map_err(|e| MediaError::Corrupt {
+                path: path.to_owned(),
+                detail: format!("bad codec parameters: {e}"),
+            })?;
         // Frame threading, as the ffmpeg command line uses: decoding is most of the cost.
         context.set_threading(ffmpeg::codec::threading::Config {
             kind: ffmpeg::codec::threading::Type::Frame,
@@ -210,11 +216,7 @@ impl VideoReader {
         let mut sampler = Sampler::new(self, Targets::Single(Some(at_s)));
         match sampler.next() {
             Some(result) => result,
-            None => Err(MediaError::TimeOutOfRange {
-                path,
-                at_s,
-                duration_s,
-            }),
+            None => Err(MediaError::TimeOutOfRange { path, at_s, duration_s }),
         }
     }
 }
@@ -252,7 +254,7 @@ fn recognised_container(path: &Path) -> Option<String> {
     }
     // An empty name: the extension must not count as evidence.
     let name = c"";
-    let mut probe = AVProbeData {
+    let probe = AVProbeData {
         filename: name.as_ptr(),
         buf: buf.as_mut_ptr(),
         buf_size: filled as i32,
@@ -261,7 +263,7 @@ fn recognised_container(path: &Path) -> Option<String> {
     let mut score = 0;
     // SAFETY: `probe` points at a buffer of `filled` bytes followed by the zeroed padding
     // FFmpeg requires; the returned format is a static FFmpeg descriptor.
-    let format = unsafe { av_probe_input_format2(&mut probe, 1, &mut score) };
+    let format = unsafe { av_probe_input_format2(&probe, 1, &mut score) };
     if format.is_null() || score <= 50 {
         return None;
     }
@@ -275,7 +277,11 @@ fn describe_streams(input: &ffmpeg::format::context::Input) -> String {
         .streams()
         .map(|s| format!("{:?} {}", s.parameters().medium(), s.parameters().id().name()).to_lowercase())
         .collect();
-    if kinds.is_empty() { "none".into() } else { kinds.join(", ") }
+    if kinds.is_empty() {
+        "none".into()
+    } else {
+        kinds.join(", ")
+    }
 }
 
 /// Reads `AV_PKT_DATA_SPHERICAL` (an `AVSphericalMapping`) from the stream's side data.
@@ -522,13 +528,16 @@ impl Sampler {
         }
         self.last_emitted = Some(serial);
         let image = if held_is_previous {
-            let frame = std::mem::replace(&mut self.previous.as_mut().expect("previous").frame, VideoFrame::empty());
-            let image = self.to_rgb(&frame);
+            let frame = std::mem::replace(
+                &mut self.previous.as_mut().expect("previous").frame,
+                VideoFrame::empty(),
+            );
+            let image = self.convert_to_rgb(&frame);
             self.previous.as_mut().expect("previous").frame = frame;
             image?
         } else {
             let frame = std::mem::replace(&mut self.current, VideoFrame::empty());
-            let image = self.to_rgb(&frame);
+            let image = self.convert_to_rgb(&frame);
             self.current = frame;
             image?
         };
@@ -542,7 +551,7 @@ impl Sampler {
     }
 
     /// Converts a decoded frame to packed RGB and crops it to the eye in use.
-    fn to_rgb(&mut self, frame: &VideoFrame) -> Result<RgbImage, MediaError> {
+    fn convert_to_rgb(&mut self, frame: &VideoFrame) -> Result<RgbImage, MediaError> {
         let (w, h, format) = (frame.width(), frame.height(), frame.format());
         let expected = (self.reader.info.frame_width, self.reader.info.frame_height);
         if (w, h) != expected {
@@ -554,12 +563,13 @@ impl Sampler {
         }
         let needs_new = !matches!(&self.scaler, Some((_, f, sw, sh)) if *f == format && *sw == w && *sh == h);
         if needs_new {
-            let ctx = scaling::Context::get(format, w, h, Pixel::RGB24, w, h, scaling::Flags::BILINEAR).map_err(|e| {
-                MediaError::Corrupt {
-                    path: self.path(),
-                    detail: format!("cannot convert pixel format {format:?} to RGB: {e}"),
-                }
-            })?;
+            let ctx =
+                scaling::Context::get(format, w, h, Pixel::RGB24, w, h, scaling::Flags::BILINEAR).map_err(|e| {
+                    MediaError::Corrupt {
+                        path: self.path(),
+                        detail: format!("cannot convert pixel format {format:?} to RGB: {e}"),
+                    }
+                })?;
             self.scaler = Some((ctx, format, w, h));
         }
         let (scaler, ..) = self.scaler.as_mut().expect("scaler was just set");

@@ -5,11 +5,11 @@
 
 use crate::error::MediaError;
 use crate::layout::{DeclaredProjection, SphericalMetadata, StereoLayout};
-use ffmpeg_next as ffmpeg;
 use ffmpeg::format::Pixel;
 use ffmpeg::software::scaling;
 use ffmpeg::util::frame::video::Video as VideoFrame;
 use ffmpeg::{Dictionary, Packet, Rational};
+use ffmpeg_next as ffmpeg;
 use image::RgbImage;
 use std::path::{Path, PathBuf};
 
@@ -74,7 +74,9 @@ impl VideoWriter {
         };
         let (w, h) = (settings.width, settings.height);
         if w < 2 || h < 2 || w % 2 != 0 || h % 2 != 0 {
-            return Err(fail(format!("frame size {w}×{h} must be even and at least 2×2 for 4:2:0 video")));
+            return Err(fail(format!(
+                "frame size {w}×{h} must be even and at least 2×2 for 4:2:0 video"
+            )));
         }
         if settings.fps == 0 {
             return Err(fail("frame rate must be at least 1".into()));
@@ -121,7 +123,9 @@ impl VideoWriter {
         unsafe {
             (*output.as_mut_ptr()).strict_std_compliance = ffmpeg::ffi::FF_COMPLIANCE_UNOFFICIAL;
         }
-        output.write_header().map_err(|e| fail(format!("cannot write header: {e}")))?;
+        output
+            .write_header()
+            .map_err(|e| fail(format!("cannot write header: {e}")))?;
         let stream_time_base = output.stream(0).expect("one stream was added").time_base();
         let scaler = scaling::Context::get(Pixel::RGB24, w, h, Pixel::YUV420P, w, h, scaling::Flags::BILINEAR)
             .map_err(|e| fail(format!("cannot set up colour conversion: {e}")))?;
@@ -171,12 +175,10 @@ impl VideoWriter {
             })?;
         self.yuv.set_pts(Some(self.next_pts));
         self.next_pts += 1;
-        self.encoder
-            .send_frame(&self.yuv)
-            .map_err(|e| MediaError::Encode {
-                path: self.path.clone(),
-                detail: format!("encoder refused a frame: {e}"),
-            })?;
+        self.encoder.send_frame(&self.yuv).map_err(|e| MediaError::Encode {
+            path: self.path.clone(),
+            detail: format!("encoder refused a frame: {e}"),
+        })?;
         self.drain()
     }
 
@@ -197,7 +199,9 @@ impl VideoWriter {
 
     /// Flushes the encoder and writes the trailer. Returns the number of frames written.
     pub fn finish(mut self) -> Result<u64, MediaError> {
-        self.encoder.send_eof().map_err(|e| self.fail(format!("cannot flush: {e}")))?;
+        self.encoder
+            .send_eof()
+            .map_err(|e| self.fail(format!("cannot flush: {e}")))?;
         self.drain()?;
         self.output
             .write_trailer()

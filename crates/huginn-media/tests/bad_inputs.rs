@@ -1,6 +1,8 @@
 //! A corpus of inputs Huginn cannot mine, generated here, each with its typed error.
 
-use huginn_media::{DeclaredProjection, EncodeSettings, MediaError, SphericalMetadata, StereoLayout, VideoReader, VideoWriter};
+use huginn_media::{
+    DeclaredProjection, EncodeSettings, MediaError, SphericalMetadata, StereoLayout, VideoReader, VideoWriter,
+};
 use image::RgbImage;
 use std::path::{Path, PathBuf};
 
@@ -63,7 +65,9 @@ fn corpus(dir: &Path) -> Vec<Case> {
     std::fs::write(dir.join("notes.mp4"), "these are my notes, not a video\n".repeat(40)).unwrap();
     add("text file", "notes.mp4", "unrecognised_format", false);
 
-    let noise: Vec<u8> = (0..20_000u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8).collect();
+    let noise: Vec<u8> = (0..20_000u32)
+        .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+        .collect();
     std::fs::write(dir.join("noise.bin"), &noise).unwrap();
     add("random bytes", "noise.bin", "unrecognised_format", false);
 
@@ -160,7 +164,12 @@ fn every_bad_input_gets_its_typed_error_naming_the_file() {
         let file = case.path.file_name().unwrap().to_str().unwrap();
         println!("{:<28} {:<24} {}", case.name, err.kind(), err);
         if err.kind() != case.kind || err.is_retryable() != case.retryable || !err.to_string().contains(file) {
-            wrong.push(format!("{}: expected {} got {} ({err})", case.name, case.kind, err.kind()));
+            wrong.push(format!(
+                "{}: expected {} got {} ({err})",
+                case.name,
+                case.kind,
+                err.kind()
+            ));
         }
     }
     assert!(wrong.is_empty(), "{wrong:#?}");
@@ -174,7 +183,10 @@ fn the_good_video_of_the_corpus_reads_cleanly() {
     let reader = VideoReader::open(&path).unwrap();
     let info = reader.info().clone();
     assert_eq!(info.codec, "h264");
-    assert_eq!(info.spherical.as_ref().unwrap().projection, DeclaredProjection::Equirectangular);
+    assert_eq!(
+        info.spherical.as_ref().unwrap().projection,
+        DeclaredProjection::Equirectangular
+    );
     assert!(!info.panorama.projection_assumed && info.panorama.two_to_one);
     let frames: Vec<_> = reader.sample(2.0).unwrap().collect::<Result<_, _>>().unwrap();
     assert_eq!(frames.len(), 6, "3 s at 2 fps: 0, 0.5, …, 2.5 s");

@@ -8,7 +8,17 @@ use std::process::Command;
 /// Encodes a 3 s, 10 fps test pattern with the ffmpeg command line and a given encoder.
 fn ffmpeg_encode(out: &Path, encoder: &str, extra: &[&str]) -> bool {
     let status = Command::new("ffmpeg")
-        .args(["-v", "error", "-y", "-f", "lavfi", "-i", "testsrc2=size=256x128:rate=10", "-t", "3"])
+        .args([
+            "-v",
+            "error",
+            "-y",
+            "-f",
+            "lavfi",
+            "-i",
+            "testsrc2=size=256x128:rate=10",
+            "-t",
+            "3",
+        ])
         .args(["-c:v", encoder, "-pix_fmt", "yuv420p"])
         .args(extra)
         .arg(out)
@@ -22,9 +32,19 @@ fn decodes_the_common_codecs_at_the_right_times() {
     let dir = tempfile::tempdir().unwrap();
     let cases: &[(&str, &str, &str, &[&str])] = &[
         ("h264", "libx264", "mp4", &["-preset", "ultrafast"]),
-        ("hevc", "libx265", "mp4", &["-preset", "ultrafast", "-x265-params", "log-level=error"]),
+        (
+            "hevc",
+            "libx265",
+            "mp4",
+            &["-preset", "ultrafast", "-x265-params", "log-level=error"],
+        ),
         ("vp8", "libvpx", "webm", &["-deadline", "realtime"]),
-        ("vp9", "libvpx-vp9", "webm", &["-deadline", "realtime", "-cpu-used", "8"]),
+        (
+            "vp9",
+            "libvpx-vp9",
+            "webm",
+            &["-deadline", "realtime", "-cpu-used", "8"],
+        ),
         ("av1", "libaom-av1", "mkv", &["-cpu-used", "8", "-crf", "40"]),
     ];
     let mut decoded = Vec::new();
@@ -61,7 +81,9 @@ fn variable_frame_rate_is_sampled_by_timestamp() {
     let mut concat = String::from("ffconcat version 1.0\n");
     for (i, t) in times.iter().enumerate() {
         let png = dir.path().join(format!("f{i}.png"));
-        RgbImage::from_pixel(64, 32, image::Rgb([(i * 25) as u8, 0, 0])).save(&png).unwrap();
+        RgbImage::from_pixel(64, 32, image::Rgb([(i * 25) as u8, 0, 0]))
+            .save(&png)
+            .unwrap();
         let next = times.get(i + 1).copied().unwrap_or(t + 0.1);
         concat.push_str(&format!("file '{}'\nduration {:.3}\n", png.display(), next - t));
     }
@@ -70,16 +92,35 @@ fn variable_frame_rate_is_sampled_by_timestamp() {
     let ok = Command::new("ffmpeg")
         .args(["-v", "error", "-y", "-f", "concat", "-safe", "0", "-i"])
         .arg(&list)
-        .args(["-fps_mode", "vfr", "-c:v", "libx264", "-preset", "ultrafast", "-qp", "0", "-pix_fmt", "yuv444p"])
+        .args([
+            "-fps_mode",
+            "vfr",
+            "-c:v",
+            "libx264",
+            "-preset",
+            "ultrafast",
+            "-qp",
+            "0",
+            "-pix_fmt",
+            "yuv444p",
+        ])
         .arg(&out)
         .status()
         .unwrap()
         .success();
     assert!(ok);
-    let frames: Vec<_> = VideoReader::open(&out).unwrap().sample(1.0).unwrap().map(Result::unwrap).collect();
+    let frames: Vec<_> = VideoReader::open(&out)
+        .unwrap()
+        .sample(1.0)
+        .unwrap()
+        .map(Result::unwrap)
+        .collect();
     // Targets 0, 1, 2 s: nearest frames are at 0 (frame 0), 1.32 (frame 5; 0.56 is further)
     // and 2.0 (frame 7).
-    let picked: Vec<(f64, u8)> = frames.iter().map(|f| ((f.time_s * 100.0).round() / 100.0, f.image.get_pixel(5, 5)[0])).collect();
+    let picked: Vec<(f64, u8)> = frames
+        .iter()
+        .map(|f| ((f.time_s * 100.0).round() / 100.0, f.image.get_pixel(5, 5)[0]))
+        .collect();
     let expected = [(0.0, 0u8), (1.32, 125), (2.0, 175)];
     assert_eq!(picked.len(), 3, "{picked:?}");
     for ((t, red), (et, ered)) in picked.iter().zip(expected) {
@@ -96,8 +137,16 @@ fn write_stereo(path: &Path, stereo: StereoLayout, width: u32, height: u32) {
     let mut writer = VideoWriter::create(path, settings).unwrap();
     // Left/top eye bright, the other dark.
     let frame = RgbImage::from_fn(width, height, |x, y| {
-        let first_eye = if width > height * 2 { x < width / 2 } else { y < height / 2 };
-        if first_eye { image::Rgb([220, 220, 220]) } else { image::Rgb([20, 20, 20]) }
+        let first_eye = if width > height * 2 {
+            x < width / 2
+        } else {
+            y < height / 2
+        };
+        if first_eye {
+            image::Rgb([220, 220, 220])
+        } else {
+            image::Rgb([20, 20, 20])
+        }
     });
     for _ in 0..10 {
         writer.push(&frame).unwrap();
@@ -108,7 +157,10 @@ fn write_stereo(path: &Path, stereo: StereoLayout, width: u32, height: u32) {
 #[test]
 fn stereo_videos_use_the_first_eye_and_metadata_round_trips() {
     let dir = tempfile::tempdir().unwrap();
-    for (stereo, w, h) in [(StereoLayout::TopBottom, 256, 256), (StereoLayout::SideBySide, 512, 128)] {
+    for (stereo, w, h) in [
+        (StereoLayout::TopBottom, 256, 256),
+        (StereoLayout::SideBySide, 512, 128),
+    ] {
         let path = dir.path().join(format!("{stereo:?}.mp4"));
         write_stereo(&path, stereo.clone(), w, h);
         let reader = VideoReader::open(&path).unwrap();
@@ -131,7 +183,12 @@ fn rates_above_the_frame_rate_never_duplicate_frames() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("clip.mp4");
     assert!(ffmpeg_encode(&path, "libx264", &["-preset", "ultrafast"]));
-    let frames: Vec<_> = VideoReader::open(&path).unwrap().sample(25.0).unwrap().map(Result::unwrap).collect();
+    let frames: Vec<_> = VideoReader::open(&path)
+        .unwrap()
+        .sample(25.0)
+        .unwrap()
+        .map(Result::unwrap)
+        .collect();
     // 10 fps source, 25 fps asked: each of the 30 source frames at most once.
     assert_eq!(frames.len(), 30);
     for pair in frames.windows(2) {

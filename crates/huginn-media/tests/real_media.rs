@@ -8,7 +8,11 @@ fn shared_media(name: &str) -> PathBuf {
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared"));
     let path = root.join("media").join(name);
-    assert!(path.exists(), "{} is missing: the tests need ../shared beside the repository", path.display());
+    assert!(
+        path.exists(),
+        "{} is missing: the tests need ../shared beside the repository",
+        path.display()
+    );
     path
 }
 
@@ -41,7 +45,12 @@ fn check_sampling(rate: f64) -> usize {
     for (k, f) in frames.iter().enumerate() {
         assert_eq!(f.index, k as u64);
         assert!((f.target_s - k as f64 / rate).abs() < 1e-9);
-        assert!((f.time_s - f.target_s).abs() <= 0.02 + 1e-9, "frame {k}: {} vs {}", f.time_s, f.target_s);
+        assert!(
+            (f.time_s - f.target_s).abs() <= 0.02 + 1e-9,
+            "frame {k}: {} vs {}",
+            f.time_s,
+            f.target_s
+        );
         // 25 fps: every picked frame sits on the 40 ms grid.
         let on_grid = (f.time_s * 25.0).round() / 25.0;
         assert!((f.time_s - on_grid).abs() < 1e-3, "{}", f.time_s);
@@ -76,7 +85,10 @@ fn sampled_frames_differ_and_are_not_blank() {
         .map(|(a, b)| (*a as f64 - *b as f64).abs())
         .sum::<f64>()
         / frames[0].image.as_raw().len() as f64;
-    assert!(diff > 3.0, "the camera moves: frames 4 s apart must differ (mean abs diff {diff})");
+    assert!(
+        diff > 3.0,
+        "the camera moves: frames 4 s apart must differ (mean abs diff {diff})"
+    );
 }
 
 #[test]

@@ -69,7 +69,11 @@ impl SeededRng {
         let base = self.colour(0.25, 0.75);
         // Accent far from the base in brightness, so spots make strong corners.
         let bright = base.iter().sum::<f32>() / 3.0 < 0.5;
-        let accent = if bright { self.colour(0.75, 1.0) } else { self.colour(0.0, 0.2) };
+        let accent = if bright {
+            self.colour(0.75, 1.0)
+        } else {
+            self.colour(0.0, 0.2)
+        };
         Material {
             seed: self.next_u64() as u32,
             base,
@@ -220,7 +224,11 @@ fn build_room(scene: &mut Scene, path: &mut CameraPath, rng: &mut SeededRng, wal
             break;
         }
         let (fw, fd) = (rng.uniform(0.3, 1.4), rng.uniform(0.3, 1.4));
-        let fh = if rng.uniform(0.0, 1.0) < 0.2 { h } else { rng.uniform(0.4, 2.0) };
+        let fh = if rng.uniform(0.0, 1.0) < 0.2 {
+            h
+        } else {
+            rng.uniform(0.4, 2.0)
+        };
         let (x, y) = (rng.uniform(0.0, w - fw), rng.uniform(0.0, d - fd));
         let m = rng.material();
         if place(scene, &points, slab([x, y, 0.0], [x + fw, y + fd, fh], m), 0.8) {
@@ -239,9 +247,12 @@ fn build_street(scene: &mut Scene, path: &mut CameraPath, rng: &mut SeededRng, w
     let asphalt = rng.material();
     scene.boxes.push(slab([x0, y0, -0.3], [x1, y1, 0.0], asphalt));
     // Buildings along both sides of both legs, set back from the road, clear of the walk.
-    let legs = [([0.0, -12.0], [0.0, first + 12.0]), ([-12.0, first], [second + 12.0, first])];
+    let legs = [
+        ([0.0, -12.0], [0.0, first + 12.0]),
+        ([-12.0, first], [second + 12.0, first]),
+    ];
     for (a, b) in legs {
-        let len = ((b[0] - a[0]) as f64).hypot(b[1] - a[1]);
+        let len = (b[0] - a[0]).hypot(b[1] - a[1]);
         let dir = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
         let normal = [dir[1], -dir[0]];
         for side in [-1.0, 1.0] {
@@ -251,7 +262,10 @@ fn build_street(scene: &mut Scene, path: &mut CameraPath, rng: &mut SeededRng, w
                 let depth = rng.uniform(8.0, 14.0);
                 let setback = rng.uniform(5.0, 7.0);
                 let height = rng.uniform(6.0, 18.0);
-                let c0 = [a[0] + dir[0] * s + normal[0] * side * setback, a[1] + dir[1] * s + normal[1] * side * setback];
+                let c0 = [
+                    a[0] + dir[0] * s + normal[0] * side * setback,
+                    a[1] + dir[1] * s + normal[1] * side * setback,
+                ];
                 let c1 = [
                     c0[0] + dir[0] * width + normal[0] * side * depth,
                     c0[1] + dir[1] * width + normal[1] * side * depth,
@@ -266,7 +280,10 @@ fn build_street(scene: &mut Scene, path: &mut CameraPath, rng: &mut SeededRng, w
                 // Street furniture in front of it: a pole, a parked car, a kiosk.
                 let at = s + rng.uniform(1.0, width - 1.0);
                 let off = side * rng.uniform(2.8, 3.8);
-                let p = [a[0] + dir[0] * at + normal[0] * off, a[1] + dir[1] * at + normal[1] * off];
+                let p = [
+                    a[0] + dir[0] * at + normal[0] * off,
+                    a[1] + dir[1] * at + normal[1] * off,
+                ];
                 let (sx, sy, sz) = match rng.uniform(0.0, 3.0) as u32 {
                     0 => (0.25, 0.25, 3.5),
                     1 if dir[0].abs() > 0.5 => (4.2, 1.8, 1.5),
@@ -274,7 +291,11 @@ fn build_street(scene: &mut Scene, path: &mut CameraPath, rng: &mut SeededRng, w
                     _ => (1.2, 1.2, 2.2),
                 };
                 let m = rng.material();
-                let b = slab([p[0] - sx / 2.0, p[1] - sy / 2.0, 0.0], [p[0] + sx / 2.0, p[1] + sy / 2.0, sz], m);
+                let b = slab(
+                    [p[0] - sx / 2.0, p[1] - sy / 2.0, 0.0],
+                    [p[0] + sx / 2.0, p[1] + sy / 2.0, sz],
+                    m,
+                );
                 place(scene, &points, b, 1.2);
                 s += width + rng.uniform(0.5, 3.0);
             }
@@ -301,7 +322,9 @@ fn build_loop(scene: &mut Scene, path: &mut CameraPath, rng: &mut SeededRng, wal
     if side - 2.0 * inset > 0.8 {
         let m = rng.material();
         let height = rng.uniform(3.0, 10.0);
-        scene.boxes.push(slab([inset, inset, 0.0], [side - inset, side - inset, height], m));
+        scene
+            .boxes
+            .push(slab([inset, inset, 0.0], [side - inset, side - inset, height], m));
     }
     // Buildings and clutter around the outside.
     let wanted = 10 + (side * 1.5) as usize;
@@ -318,7 +341,12 @@ fn build_loop(scene: &mut Scene, path: &mut CameraPath, rng: &mut SeededRng, wal
         };
         let (x, y) = (rng.uniform(lo + 5.0, hi - 5.0 - w), rng.uniform(lo + 5.0, hi - 5.0 - d));
         let m = rng.material();
-        if place(scene, &points, slab([x, y, 0.0], [x + w, y + d, h], m), if big { 3.0 } else { 1.2 }) {
+        if place(
+            scene,
+            &points,
+            slab([x, y, 0.0], [x + w, y + d, h], m),
+            if big { 3.0 } else { 1.2 },
+        ) {
             placed += 1;
         }
     }
@@ -337,7 +365,11 @@ fn add_mover(scene: &mut Scene, path: &CameraPath, rng: &mut SeededRng) {
     let material = rng.material();
     for _ in 0..500 {
         let radius = rng.uniform(0.8, 1.5);
-        let centre = [rng.uniform(lo[0] - 3.0, hi[0] + 3.0), rng.uniform(lo[1] - 3.0, hi[1] + 3.0), 0.0];
+        let centre = [
+            rng.uniform(lo[0] - 3.0, hi[0] + 3.0),
+            rng.uniform(lo[1] - 3.0, hi[1] + 3.0),
+            0.0,
+        ];
         let sweep = slab(
             [centre[0] - radius - 0.4, centre[1] - radius - 0.4, 0.0],
             [centre[0] + radius + 0.4, centre[1] + radius + 0.4, 1.8],
@@ -345,7 +377,11 @@ fn add_mover(scene: &mut Scene, path: &CameraPath, rng: &mut SeededRng) {
         );
         let near = clearance(&points, &sweep);
         let blocked = scene.boxes.iter().skip(1).any(|b| {
-            b.min[0] < sweep.max[0] && b.max[0] > sweep.min[0] && b.min[1] < sweep.max[1] && b.max[1] > sweep.min[1] && b.min[2] < 1.8
+            b.min[0] < sweep.max[0]
+                && b.max[0] > sweep.min[0]
+                && b.min[1] < sweep.max[1]
+                && b.max[1] > sweep.min[1]
+                && b.min[2] < 1.8
         });
         if (1.0..6.0).contains(&near) && !blocked {
             scene.moving.push(MovingBox {
@@ -397,7 +433,12 @@ mod tests {
                 for i in 0..=100 {
                     let pose = traj.pose_at(i as f64 * 0.1);
                     let p = pose.position;
-                    for b in scene.boxes.iter().copied().chain(scene.moving.iter().map(|m| m.at(i as f64 * 0.1))) {
+                    for b in scene
+                        .boxes
+                        .iter()
+                        .copied()
+                        .chain(scene.moving.iter().map(|m| m.at(i as f64 * 0.1)))
+                    {
                         let inside = (0..3).all(|k| p[k] > b.min[k] - 0.3 && p[k] < b.max[k] + 0.3);
                         assert!(!inside, "{kind:?} seed {seed}: camera at {p} inside {b:?}");
                     }
@@ -421,6 +462,11 @@ mod tests {
     #[test]
     fn scene_kinds_parse() {
         assert_eq!("street".parse::<SceneKind>().unwrap(), SceneKind::Street);
-        assert!("forest".parse::<SceneKind>().unwrap_err().contains("room, street or loop"));
+        assert!(
+            "forest"
+                .parse::<SceneKind>()
+                .unwrap_err()
+                .contains("room, street or loop")
+        );
     }
 }

@@ -62,10 +62,16 @@ impl SynthConfig {
             return bad(format!("width {} must be a multiple of 4 from 64 to 8192", self.width));
         }
         if !(self.camera_height_m > 0.2 && self.camera_height_m < 2.5) {
-            return bad(format!("camera height {} m must be between 0.2 and 2.5", self.camera_height_m));
+            return bad(format!(
+                "camera height {} m must be between 0.2 and 2.5",
+                self.camera_height_m
+            ));
         }
         if !(self.walking_speed_mps > 0.1 && self.walking_speed_mps < 3.0) {
-            return bad(format!("walking speed {} m/s must be between 0.1 and 3", self.walking_speed_mps));
+            return bad(format!(
+                "walking speed {} m/s must be between 0.1 and 3",
+                self.walking_speed_mps
+            ));
         }
         Ok(())
     }

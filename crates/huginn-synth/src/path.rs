@@ -96,11 +96,22 @@ impl Trajectory {
 
     fn at_length_position(&self, s: f64) -> [f64; 2] {
         let total = self.length();
-        let s = if self.path.closed { s.rem_euclid(total) } else { s.clamp(0.0, total) };
-        let i = self.lengths.partition_point(|l| *l <= s).clamp(1, self.points.len() - 1);
+        let s = if self.path.closed {
+            s.rem_euclid(total)
+        } else {
+            s.clamp(0.0, total)
+        };
+        let i = self
+            .lengths
+            .partition_point(|l| *l <= s)
+            .clamp(1, self.points.len() - 1);
         let (a, b) = (self.points[i - 1], self.points[i]);
         let seg = self.lengths[i] - self.lengths[i - 1];
-        let f = if seg > 0.0 { (s - self.lengths[i - 1]) / seg } else { 0.0 };
+        let f = if seg > 0.0 {
+            (s - self.lengths[i - 1]) / seg
+        } else {
+            0.0
+        };
         [a[0] + (b[0] - a[0]) * f, a[1] + (b[1] - a[1]) * f]
     }
 

@@ -22,18 +22,20 @@ fn render(
     ray: impl Fn(u32, u32) -> Vector3<f64> + Sync,
 ) -> RgbImage {
     let mut buf = vec![0u8; width as usize * height as usize * 3];
-    buf.par_chunks_mut(width as usize * 3).enumerate().for_each(|(row, out)| {
-        for (col, px) in out.chunks_exact_mut(3).enumerate() {
-            let d = ray(col as u32, row as u32);
-            let colour = match scene.trace(&origin, &d, t_s, pixel_angle) {
-                Some(hit) => hit.colour,
-                None => scene.sky_colour(&d),
-            };
-            for (dst, c) in px.iter_mut().zip(colour) {
-                *dst = to_u8(c);
+    buf.par_chunks_mut(width as usize * 3)
+        .enumerate()
+        .for_each(|(row, out)| {
+            for (col, px) in out.chunks_exact_mut(3).enumerate() {
+                let d = ray(col as u32, row as u32);
+                let colour = match scene.trace(&origin, &d, t_s, pixel_angle) {
+                    Some(hit) => hit.colour,
+                    None => scene.sky_colour(&d),
+                };
+                for (dst, c) in px.iter_mut().zip(colour) {
+                    *dst = to_u8(c);
+                }
             }
-        }
-    });
+        });
     RgbImage::from_raw(width, height, buf).expect("buffer sized from the image size")
 }
 
@@ -41,9 +43,14 @@ fn render(
 pub fn render_panorama(scene: &Scene, pose: &CameraPose, t_s: f64, width: u32, height: u32) -> RgbImage {
     let r: Rotation3<f64> = pose.world_from_pano();
     let pixel_angle = std::f64::consts::TAU / width as f64;
-    render(scene, pose.position.into(), t_s, (width, height), pixel_angle, |c, row| {
-        r * pixel_to_direction(c as f64, row as f64, width, height)
-    })
+    render(
+        scene,
+        pose.position.into(),
+        t_s,
+        (width, height),
+        pixel_angle,
+        |c, row| r * pixel_to_direction(c as f64, row as f64, width, height),
+    )
 }
 
 /// World direction and pixel angle of each pixel of a perspective view from a panorama pose.
@@ -55,9 +62,14 @@ fn view_rays(pose: &CameraPose, spec: &ViewSpec) -> (Rotation3<f64>, huginn_core
 /// from a panorama): the ground truth that projection is checked against.
 pub fn render_view(scene: &Scene, pose: &CameraPose, spec: &ViewSpec, t_s: f64) -> RgbImage {
     let (r, k) = view_rays(pose, spec);
-    render(scene, pose.position.into(), t_s, (spec.width, spec.height), 1.0 / k.fx, |c, row| {
-        (r * k.ray(c as f64, row as f64)).normalize()
-    })
+    render(
+        scene,
+        pose.position.into(),
+        t_s,
+        (spec.width, spec.height),
+        1.0 / k.fx,
+        |c, row| (r * k.ray(c as f64, row as f64)).normalize(),
+    )
 }
 
 /// True depth of a perspective view: for every pixel (row-major), the distance along the

@@ -58,7 +58,11 @@ impl MovingBox {
         ];
         SceneBox {
             min: [c[0] - self.size[0] / 2.0, c[1] - self.size[1] / 2.0, c[2]],
-            max: [c[0] + self.size[0] / 2.0, c[1] + self.size[1] / 2.0, c[2] + self.size[2]],
+            max: [
+                c[0] + self.size[0] / 2.0,
+                c[1] + self.size[1] / 2.0,
+                c[2] + self.size[2],
+            ],
             material: self.material,
         }
     }
@@ -117,8 +121,8 @@ impl Scene {
         let mut colour = shade_texture(&b.material, face, u, v, footprint);
         // Fixed directional light: faces keep one brightness from every viewpoint.
         let light = match (axis, direction[axis] < 0.0) {
-            (2, true) => 1.0,   // seen from above: a floor or a top face
-            (2, false) => 0.7,  // seen from below: a ceiling
+            (2, true) => 1.0,  // seen from above: a floor or a top face
+            (2, false) => 0.7, // seen from below: a ceiling
             (0, _) => 0.85,
             _ => 0.92,
         };
@@ -156,7 +160,8 @@ fn intersect(b: &SceneBox, origin: &Point3<f64>, inv: &Vector3<f64>) -> Option<(
 }
 
 fn hash(x: i32, y: i32, seed: u32) -> f32 {
-    let mut h = (x as u32).wrapping_mul(0x8da6_b343) ^ (y as u32).wrapping_mul(0xd816_3841) ^ seed.wrapping_mul(0xcb1a_b31f);
+    let mut h =
+        (x as u32).wrapping_mul(0x8da6_b343) ^ (y as u32).wrapping_mul(0xd816_3841) ^ seed.wrapping_mul(0xcb1a_b31f);
     h ^= h >> 15;
     h = h.wrapping_mul(0x2c1b_3c6d);
     h ^= h >> 12;
@@ -215,7 +220,11 @@ fn shade_texture(m: &Material, face: u32, u: f64, v: f64, footprint: f64) -> [f3
     let n = value_noise(u * fine_frequency - 3.7, v * fine_frequency + 9.2, seed ^ 0xf1e5);
     let fine_edge = ((fine_frequency * footprint) as f32 * 0.6).max(0.02);
     let fine = ((n - 0.72) / fine_edge + 0.5).clamp(0.0, 1.0) * band_weight(fine_frequency, footprint);
-    let tint = value_noise(u * m.frequency as f64 * 0.5, v * m.frequency as f64 * 0.5, seed ^ 0xc0ffee);
+    let tint = value_noise(
+        u * m.frequency as f64 * 0.5,
+        v * m.frequency as f64 * 0.5,
+        seed ^ 0xc0ffee,
+    );
     std::array::from_fn(|i| {
         let base = m.base[i] * (0.85 + 0.3 * tint) * (1.0 + 1.6 * lum);
         let spotted = base * (1.0 - spot) + m.accent[i] * spot;
@@ -242,15 +251,32 @@ mod tests {
     fn a_ray_hits_the_nearest_face_at_the_right_distance() {
         let scene = Scene {
             boxes: vec![
-                SceneBox { min: [-1.0, 4.0, 0.0], max: [1.0, 5.0, 2.0], material: material() },
-                SceneBox { min: [-1.0, 9.0, 0.0], max: [1.0, 10.0, 2.0], material: material() },
+                SceneBox {
+                    min: [-1.0, 4.0, 0.0],
+                    max: [1.0, 5.0, 2.0],
+                    material: material(),
+                },
+                SceneBox {
+                    min: [-1.0, 9.0, 0.0],
+                    max: [1.0, 10.0, 2.0],
+                    material: material(),
+                },
             ],
             moving: vec![],
-            sky: Sky { horizon: [0.8; 3], zenith: [0.3; 3] },
+            sky: Sky {
+                horizon: [0.8; 3],
+                zenith: [0.3; 3],
+            },
         };
-        let hit = scene.trace(&Point3::new(0.0, 0.0, 1.0), &Vector3::y(), 0.0, 0.001).unwrap();
+        let hit = scene
+            .trace(&Point3::new(0.0, 0.0, 1.0), &Vector3::y(), 0.0, 0.001)
+            .unwrap();
         assert!((hit.distance - 4.0).abs() < 1e-12);
-        assert!(scene.trace(&Point3::new(0.0, 0.0, 1.0), &-Vector3::y(), 0.0, 0.001).is_none());
+        assert!(
+            scene
+                .trace(&Point3::new(0.0, 0.0, 1.0), &-Vector3::y(), 0.0, 0.001)
+                .is_none()
+        );
     }
 
     #[test]
@@ -273,7 +299,9 @@ mod tests {
     fn texture_is_rich_up_close_and_calm_far_away() {
         let m = material();
         let spread = |footprint: f64| {
-            let vals: Vec<f32> = (0..400).map(|i| shade_texture(&m, 0, i as f64 * 0.013, 0.37, footprint)[1]).collect();
+            let vals: Vec<f32> = (0..400)
+                .map(|i| shade_texture(&m, 0, i as f64 * 0.013, 0.37, footprint)[1])
+                .collect();
             let mean = vals.iter().sum::<f32>() / vals.len() as f32;
             vals.iter().map(|v| (v - mean).abs()).sum::<f32>() / vals.len() as f32
         };

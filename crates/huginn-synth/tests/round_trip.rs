@@ -26,7 +26,14 @@ fn round_trip(kind: SceneKind, seed: u64) {
         ViewSpec::square(90.0, 0.0, 90.0, 256),
         ViewSpec::square(180.0, 0.0, 90.0, 256),
         ViewSpec::square(270.0, 0.0, 90.0, 256),
-        ViewSpec { yaw_deg: 45.0, pitch_deg: -30.0, roll_deg: 10.0, fov_deg: 70.0, width: 200, height: 160 },
+        ViewSpec {
+            yaw_deg: 45.0,
+            pitch_deg: -30.0,
+            roll_deg: 10.0,
+            fov_deg: 70.0,
+            width: 200,
+            height: 160,
+        },
     ];
     let mut checked = 0;
     let (mut worst, mut closest_wrong) = (0.0f64, f64::INFINITY);
@@ -41,7 +48,11 @@ fn round_trip(kind: SceneKind, seed: u64) {
             worst = worst.max(err);
             // Measured 3.3 to 6.8 (H.264 at crf 16 with 4:2:0 chroma, and resampling); a
             // wrong pose, frame or convention gives 23 and more (below).
-            assert!(err < 8.0, "{kind:?} frame at {} s, view {spec:?}: error {err:.2}", frame.time_s);
+            assert!(
+                err < 8.0,
+                "{kind:?} frame at {} s, view {spec:?}: error {err:.2}",
+                frame.time_s
+            );
         }
         // And the check has teeth: the neighbouring heading, or the wrong frame, is far off.
         let spec = specs[0];
@@ -75,20 +86,41 @@ fn loop_round_trip() {
 fn true_depth_matches_the_geometry() {
     // A level camera facing a wall: the depth of the centre pixel is the distance to it, and
     // pixels off-centre have the same z (a plane facing the camera has constant z-depth).
-    use huginn_synth::scene::{Material, Scene, SceneBox, Sky};
     use huginn_synth::path::CameraPose;
-    let m = Material { seed: 1, base: [0.5; 3], accent: [0.1; 3], frequency: 1.0, spot_density: 0.2 };
-    let scene = Scene {
-        boxes: vec![SceneBox { min: [-50.0, 7.0, -50.0], max: [50.0, 8.0, 50.0], material: m }],
-        moving: vec![],
-        sky: Sky { horizon: [1.0; 3], zenith: [1.0; 3] },
+    use huginn_synth::scene::{Material, Scene, SceneBox, Sky};
+    let m = Material {
+        seed: 1,
+        base: [0.5; 3],
+        accent: [0.1; 3],
+        frequency: 1.0,
+        spot_density: 0.2,
     };
-    let pose = CameraPose { position: nalgebra::Vector3::new(0.0, 2.0, 1.6), heading_deg: 0.0, pitch_deg: 0.0, roll_deg: 0.0 };
+    let scene = Scene {
+        boxes: vec![SceneBox {
+            min: [-50.0, 7.0, -50.0],
+            max: [50.0, 8.0, 50.0],
+            material: m,
+        }],
+        moving: vec![],
+        sky: Sky {
+            horizon: [1.0; 3],
+            zenith: [1.0; 3],
+        },
+    };
+    let pose = CameraPose {
+        position: nalgebra::Vector3::new(0.0, 2.0, 1.6),
+        heading_deg: 0.0,
+        pitch_deg: 0.0,
+        roll_deg: 0.0,
+    };
     let spec = ViewSpec::square(0.0, 0.0, 90.0, 65);
     let depth = huginn_synth::render::depth_view(&scene, &pose, &spec, 0.0);
     for d in &depth {
         assert!((d - 5.0).abs() < 1e-4, "{d}");
     }
     let sideways = huginn_synth::render::depth_view(&scene, &pose, &ViewSpec::square(180.0, 0.0, 90.0, 9), 0.0);
-    assert!(sideways.iter().all(|d| d.is_infinite()), "looking away from the only wall sees sky");
+    assert!(
+        sideways.iter().all(|d| d.is_infinite()),
+        "looking away from the only wall sees sky"
+    );
 }

@@ -10,7 +10,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, Parser)]
-#[command(name = "huginn", version, about = "Turns 360° videos into posed multi-view training pairs.")]
+#[command(
+    name = "huginn",
+    version,
+    about = "Turns 360° videos into posed multi-view training pairs."
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
@@ -204,7 +208,11 @@ fn probe(args: &ProbeArgs) -> anyhow::Result<()> {
         "panorama    {}×{} equirectangular{}{}, stereo {:?}",
         p.width,
         p.height,
-        if p.projection_assumed { " (assumed: no spherical metadata)" } else { "" },
+        if p.projection_assumed {
+            " (assumed: no spherical metadata)"
+        } else {
+            ""
+        },
         if p.two_to_one { "" } else { ", NOT 2:1 (stretched)" },
         p.stereo
     );
@@ -245,7 +253,10 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
     );
     let views_dir = args.out.join("views");
     std::fs::create_dir_all(&views_dir).with_context(|| format!("creating {}", views_dir.display()))?;
-    let specs: Vec<ViewSpec> = DEMO_YAWS.iter().map(|&yaw| ViewSpec::square(yaw, 0.0, 90.0, 512)).collect();
+    let specs: Vec<ViewSpec> = DEMO_YAWS
+        .iter()
+        .map(|&yaw| ViewSpec::square(yaw, 0.0, 90.0, 512))
+        .collect();
     let maps = specs
         .iter()
         .map(|s| ProjectionMap::new(*s, info.panorama.width, info.panorama.height))
@@ -253,8 +264,8 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
     println!("3. cutting views at yaw 0/90/180/270 (90° FOV, 512 px) and checking them against the renderer");
     println!();
     println!(
-        "{:>5} {:>7} {:>24} {:>8}  {}",
-        "frame", "time s", "camera position (m)", "heading", "photometric error per view (mean |Δ| of 255)"
+        "{:>5} {:>7} {:>24} {:>8}  photometric error per view (mean |Δ| of 255)",
+        "frame", "time s", "camera position (m)", "heading"
     );
     let mut worst = 0.0f64;
     let mut count = 0;
@@ -268,7 +279,10 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             let err = huginn_synth::mean_absolute_error(&cut, &direct);
             worst = worst.max(err);
             errors.push(format!("{err:5.2}"));
-            save_image(&cut, views_dir.join(format!("f{:03}_yaw{:03.0}.png", frame.index, spec.yaw_deg)))?;
+            save_image(
+                &cut,
+                views_dir.join(format!("f{:03}_yaw{:03.0}.png", frame.index, spec.yaw_deg)),
+            )?;
         }
         let p = truth_frame.position_m;
         println!(
@@ -287,6 +301,6 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         count * specs.len(),
         views_dir.display()
     );
-    println!("Pair search, poses and storage arrive with the mining issues; `huginn eval` will score them here.");
+    println!("Next stages (pair search, poses, storage and `huginn eval`) are not built yet.");
     Ok(())
 }

@@ -1,0 +1,177 @@
+//! The `huginn` command line as a user runs it.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn huginn(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_huginn"))
+        .args(args)
+        .output()
+        .expect("run huginn")
+}
+
+fn shared_media(name: &str) -> String {
+    let root = std::env::var_os("HUGINN_SHARED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared"));
+    root.join("media").join(name).display().to_string()
+}
+
+fn text(out: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}
+
+#[test]
+fn views_from_a_panorama_image_and_from_a_video_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("view.png");
+    let out = huginn(&[
+        "views",
+        &shared_media("street_pano_a.jpg"),
+        "--yaw",
+        "-45",
+        "--pitch",
+        "10",
+        "--fov",
+        "90",
+        "--size",
+        "320",
+        "--out",
+        png.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(image::open(&png).unwrap().to_rgb8().dimensions(), (320, 320));
+
+    let jpg = dir.path().join("tunnel.jpg");
+    let out = huginn(&[
+        "views",
+        &shared_media("lhc_tunnel_pano.webm"),
+        "--at",
+        "4.2",
+        "--yaw",
+        "180",
+        "--size",
+        "256",
+        "--out",
+        jpg.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(image::open(&jpg).unwrap().to_rgb8().dimensions(), (256, 256));
+}
+
+#[test]
+fn views_refuses_bad_requests_with_the_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("x.png");
+    let png = png.to_str().unwrap();
+    let cases: [(&[&str], &str); 4] = [
+        (&["views", "/nonexistent/pano.mp4", "--out", png], "no such file"),
+        (
+            &[
+                "views",
+                &shared_media("street_pano_a.jpg"),
+                "--fov",
+                "200",
+                "--out",
+                png,
+            ],
+            "field of view",
+        ),
+        (
+            &["views", &shared_media("street_pano_a.jpg"), "--at", "3", "--out", png],
+            "--at applies to videos",
+        ),
+        (
+            &[
+                "views",
+                &shared_media("lhc_tunnel_pano.webm"),
+                "--at",
+                "99",
+                "--out",
+                png,
+            ],
+            "outside the video",
+        ),
+    ];
+    for (args, expected) in cases {
+        let out = huginn(args);
+        assert!(!out.status.success(), "{args:?} should fail");
+        assert!(text(&out).contains(expected), "{args:?}: {}", text(&out));
+    }
+}
+
+#[test]
+fn probe_reports_the_tunnel_video_as_stretched_equirect() {
+    let out = huginn(&["probe", "--json", &shared_media("lhc_tunnel_pano.webm")]);
+    assert!(out.status.success(), "{}", text(&out));
+    let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(info["codec"], "vp8");
+    assert_eq!(info["panorama"]["two_to_one"], false);
+    let out = huginn(&["probe", &shared_media("lhc_tunnel_pano.webm")]);
+    assert!(text(&out).contains("NOT 2:1"), "{}", text(&out));
+}
+
+#[test]
+fn synth_writes_a_video_and_its_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("scene");
+    let out = huginn(&[
+        "synth",
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--seconds",
+        "1",
+        "--fps",
+        "4",
+        "--width",
+        "256",
+        "--scene",
+        "loop",
+        "--seed",
+        "9",
+        "--moving-object",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("truth.json")).unwrap()).unwrap();
+    assert_eq!(truth["format"], "huginn-synth/1");
+    assert_eq!(truth["frames"].as_array().unwrap().len(), 4);
+    assert_eq!(truth["config"]["kind"], "loop");
+    assert_eq!(truth["scene"]["moving"].as_array().unwrap().len(), 1);
+    assert!(out_dir.join("video.mp4").exists());
+    let bad = huginn(&["synth", "--out", out_dir.to_str().unwrap(), "--width", "250"]);
+    assert!(
+        !bad.status.success() && text(&bad).contains("multiple of 4"),
+        "{}",
+        text(&bad)
+    );
+    let bad = huginn(&["synth", "--out", out_dir.to_str().unwrap(), "--scene", "forest"]);
+    assert!(
+        !bad.status.success() && text(&bad).contains("room, street or loop"),
+        "{}",
+        text(&bad)
+    );
+}
+
+#[test]
+fn demo_runs_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("demo");
+    let out = huginn(&[
+        "demo",
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--seconds",
+        "2",
+        "--scene",
+        "street",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("2 frames, 8 views"), "{stdout}");
+    assert_eq!(std::fs::read_dir(out_dir.join("views")).unwrap().count(), 8);
+}
