@@ -1,4 +1,5 @@
-//! Helpers for tests that run Huginn's binaries as real processes.
+//! Helpers for Huginn's tests: where the shared test media is, and running Huginn's
+//! binaries as real processes.
 //!
 //! The binaries come from the same target folder as the test itself; the test command in
 //! README.md builds them first (`cargo build --workspace --bins`).
@@ -7,6 +8,25 @@ use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
+
+/// The repository's root folder.
+pub fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// A file of `../shared/media` (or `$HUGINN_SHARED/media`), the real footage tests read.
+pub fn shared_media(name: &str) -> PathBuf {
+    let root = std::env::var_os("HUGINN_SHARED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo_root().join("../shared"));
+    let path = root.join("media").join(name);
+    assert!(
+        path.exists(),
+        "{} is missing: the tests need ../shared beside the repository (or HUGINN_SHARED)",
+        path.display()
+    );
+    path
+}
 
 /// Path of a workspace binary built next to this test executable.
 pub fn binary(name: &str) -> PathBuf {

@@ -4,26 +4,10 @@
 //! `HUGINN_PYTHON` to use another interpreter.
 
 use huginn_core::{ProjectionMap, ViewSpec, render_view, source_coordinates};
+use huginn_tests::{repo_root, shared_media};
 use image::RgbImage;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
-
-fn repo_root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn shared_media(name: &str) -> PathBuf {
-    let root = std::env::var_os("HUGINN_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo_root().join("../shared"));
-    let path = root.join("media").join(name);
-    assert!(
-        path.exists(),
-        "{} is missing: the tests need ../shared beside the repository",
-        path.display()
-    );
-    path
-}
 
 fn python() -> String {
     std::env::var("HUGINN_PYTHON").unwrap_or_else(|_| "python3".into())

@@ -72,6 +72,17 @@ pub enum MediaError {
 }
 
 impl MediaError {
+    /// An I/O error on `path`, with a missing file told apart.
+    pub fn io(path: &std::path::Path, source: std::io::Error) -> Self {
+        match source.kind() {
+            std::io::ErrorKind::NotFound => MediaError::NotFound { path: path.to_owned() },
+            _ => MediaError::Io {
+                path: path.to_owned(),
+                source,
+            },
+        }
+    }
+
     /// Whether trying the same input again may succeed. Only transient I/O and a file that
     /// may have been cut short in transfer qualify; every other error is a property of the
     /// file itself and must not be retried (it would loop forever on a poison video).

@@ -24,13 +24,7 @@ use std::path::Path;
 /// Reads an image file (PNG or JPEG) as RGB.
 pub fn load_image(path: impl AsRef<Path>) -> Result<RgbImage, MediaError> {
     let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|source| match source.kind() {
-        std::io::ErrorKind::NotFound => MediaError::NotFound { path: path.to_owned() },
-        _ => MediaError::Io {
-            path: path.to_owned(),
-            source,
-        },
-    })?;
+    let bytes = std::fs::read(path).map_err(|source| MediaError::io(path, source))?;
     if bytes.is_empty() {
         return Err(MediaError::Empty { path: path.to_owned() });
     }

@@ -222,13 +222,7 @@ impl VideoReader {
 }
 
 fn check_file(path: &Path) -> Result<(), MediaError> {
-    let meta = std::fs::metadata(path).map_err(|source| match source.kind() {
-        std::io::ErrorKind::NotFound => MediaError::NotFound { path: path.to_owned() },
-        _ => MediaError::Io {
-            path: path.to_owned(),
-            source,
-        },
-    })?;
+    let meta = std::fs::metadata(path).map_err(|source| MediaError::io(path, source))?;
     if meta.is_dir() {
         return Err(MediaError::IsADirectory { path: path.to_owned() });
     }

@@ -1,20 +1,7 @@
 //! Decoding the real footage in `../shared/media`.
 
 use huginn_media::{StereoLayout, VideoReader};
-use std::path::PathBuf;
-
-fn shared_media(name: &str) -> PathBuf {
-    let root = std::env::var_os("HUGINN_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared"));
-    let path = root.join("media").join(name);
-    assert!(
-        path.exists(),
-        "{} is missing: the tests need ../shared beside the repository",
-        path.display()
-    );
-    path
-}
+use huginn_tests::shared_media;
 
 #[test]
 fn lhc_tunnel_metadata_and_the_non_two_to_one_flag() {

@@ -1,6 +1,5 @@
 //! The `huginn` command line as a user runs it.
 
-use std::path::PathBuf;
 use std::process::{Command, Output};
 
 fn huginn(args: &[&str]) -> Output {
@@ -10,11 +9,8 @@ fn huginn(args: &[&str]) -> Output {
         .expect("run huginn")
 }
 
-fn shared_media(name: &str) -> String {
-    let root = std::env::var_os("HUGINN_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared"));
-    root.join("media").join(name).display().to_string()
+fn media(name: &str) -> String {
+    huginn_tests::shared_media(name).display().to_string()
 }
 
 fn text(out: &Output) -> String {
@@ -31,7 +27,7 @@ fn views_from_a_panorama_image_and_from_a_video_frame() {
     let png = dir.path().join("view.png");
     let out = huginn(&[
         "views",
-        &shared_media("street_pano_a.jpg"),
+        &media("street_pano_a.jpg"),
         "--yaw",
         "-45",
         "--pitch",
@@ -49,7 +45,7 @@ fn views_from_a_panorama_image_and_from_a_video_frame() {
     let jpg = dir.path().join("tunnel.jpg");
     let out = huginn(&[
         "views",
-        &shared_media("lhc_tunnel_pano.webm"),
+        &media("lhc_tunnel_pano.webm"),
         "--at",
         "4.2",
         "--yaw",
@@ -71,29 +67,15 @@ fn views_refuses_bad_requests_with_the_reason() {
     let cases: [(&[&str], &str); 4] = [
         (&["views", "/nonexistent/pano.mp4", "--out", png], "no such file"),
         (
-            &[
-                "views",
-                &shared_media("street_pano_a.jpg"),
-                "--fov",
-                "200",
-                "--out",
-                png,
-            ],
+            &["views", &media("street_pano_a.jpg"), "--fov", "200", "--out", png],
             "field of view",
         ),
         (
-            &["views", &shared_media("street_pano_a.jpg"), "--at", "3", "--out", png],
+            &["views", &media("street_pano_a.jpg"), "--at", "3", "--out", png],
             "--at applies to videos",
         ),
         (
-            &[
-                "views",
-                &shared_media("lhc_tunnel_pano.webm"),
-                "--at",
-                "99",
-                "--out",
-                png,
-            ],
+            &["views", &media("lhc_tunnel_pano.webm"), "--at", "99", "--out", png],
             "outside the video",
         ),
     ];
@@ -106,12 +88,12 @@ fn views_refuses_bad_requests_with_the_reason() {
 
 #[test]
 fn probe_reports_the_tunnel_video_as_stretched_equirect() {
-    let out = huginn(&["probe", "--json", &shared_media("lhc_tunnel_pano.webm")]);
+    let out = huginn(&["probe", "--json", &media("lhc_tunnel_pano.webm")]);
     assert!(out.status.success(), "{}", text(&out));
     let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(info["codec"], "vp8");
     assert_eq!(info["panorama"]["two_to_one"], false);
-    let out = huginn(&["probe", &shared_media("lhc_tunnel_pano.webm")]);
+    let out = huginn(&["probe", &media("lhc_tunnel_pano.webm")]);
     assert!(text(&out).contains("NOT 2:1"), "{}", text(&out));
 }
 
