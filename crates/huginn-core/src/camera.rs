@@ -120,6 +120,17 @@ impl ViewSpec {
     pub fn pano_from_camera(&self) -> Rotation3<f64> {
         rotation_from_yaw_pitch_roll(self.yaw_deg, self.pitch_deg, self.roll_deg)
     }
+
+    /// Rotation taking panorama coordinates to view-camera coordinates.
+    pub fn camera_from_pano(&self) -> Rotation3<f64> {
+        self.pano_from_camera().inverse()
+    }
+}
+
+/// The rotation between two views cut from the same panorama, `R_b_from_a` (OpenCV's
+/// `x_b = R · x_a` with no translation): what a pair estimator must find for them.
+pub fn relative_rotation(a: &ViewSpec, b: &ViewSpec) -> Rotation3<f64> {
+    b.camera_from_pano() * a.pano_from_camera()
 }
 
 /// Pinhole intrinsics in pixels.
@@ -258,6 +269,18 @@ mod tests {
         // Heading 90° (east) turns forward to +x.
         let east = a * rotation_from_yaw_pitch_roll(90.0, 0.0, 0.0) * Vector3::z();
         assert!(close(&east, &Vector3::x()), "{east}");
+    }
+
+    #[test]
+    fn relative_rotation_of_two_headings_is_their_difference() {
+        let a = ViewSpec::square(10.0, 0.0, 90.0, 64);
+        let b = ViewSpec::square(35.0, 0.0, 90.0, 64);
+        let r = relative_rotation(&a, &b);
+        assert!((rotation_angle_deg(&r) - 25.0).abs() < 1e-9);
+        // A point straight ahead of b is 25° to the right of a's axis, and on b's axis.
+        let ahead_of_b = b.pano_from_camera() * Vector3::z();
+        let in_a = a.camera_from_pano() * ahead_of_b;
+        assert!(in_a.x > 0.4 && (r * in_a - Vector3::z()).norm() < 1e-12);
     }
 
     #[test]
