@@ -73,7 +73,7 @@ impl VideoWriter {
             detail,
         };
         let (w, h) = (settings.width, settings.height);
-        if w < 2 || h < 2 || w % 2 != 0 || h % 2 != 0 {
+        if w < 2 || h < 2 || !w.is_multiple_of(2) || !h.is_multiple_of(2) {
             return Err(fail(format!(
                 "frame size {w}×{h} must be even and at least 2×2 for 4:2:0 video"
             )));

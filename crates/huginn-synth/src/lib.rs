@@ -58,7 +58,7 @@ impl SynthConfig {
         if !(1..=60).contains(&self.fps) {
             return bad(format!("fps {} must be 1 to 60", self.fps));
         }
-        if self.width % 4 != 0 || !(64..=8192).contains(&self.width) {
+        if !self.width.is_multiple_of(4) || !(64..=8192).contains(&self.width) {
             return bad(format!("width {} must be a multiple of 4 from 64 to 8192", self.width));
         }
         if !(self.camera_height_m > 0.2 && self.camera_height_m < 2.5) {

@@ -1,0 +1,282 @@
+//! Huginn's system of record.
+//!
+//! # What is durable
+//!
+//! Everything in this store survives the loss of every other component: jobs and their
+//! parameter sets, videos with their state, attempt count, last error and **fencing epochs**
+//! (`current_epoch`, raised by every lease; `committed_epoch`, the lease whose results are
+//! stored), one row per attempt, and a video's results (frames, view pairs, frame pairs, a
+//! summary). Redis holds only what can be rebuilt from here: the ready queue, lease expiry
+//! and backoff timers.
+//!
+//! # The fenced commit
+//!
+//! [`Store::commit`] writes a video's results in one transaction that first locks the video
+//! row and checks that the caller's epoch is still the current one. A worker whose lease was
+//! taken over gets [`StoreError::StaleEpoch`], writes nothing, and the rejection is counted in
+//! `videos.stale_commits`. A commit replaces any previous results of the video atomically:
+//! readers see the old rows or the new ones, never a mix, and never duplicates.
+//!
+//! The same schema exists for Postgres (the cluster) and SQLite (`huginn mine` on one
+//! machine); [`Store`] is the one interface over both.
+
+pub mod model;
+mod postgres;
+mod sqlite;
+
+pub use model::*;
+
+use std::time::Duration;
+
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error(
+        "video {video_id}: lease epoch {epoch} is stale (the current lease is epoch {current}); nothing was written"
+    )]
+    StaleEpoch { video_id: String, epoch: i64, current: i64 },
+    #[error("video {0} is not known to the store")]
+    UnknownVideo(String),
+    #[error("video {video_id}: {row} is refused: {problem}")]
+    InvalidRow {
+        video_id: String,
+        row: String,
+        problem: String,
+    },
+    #[error("database URL {url:?} is not supported (expected postgres://… or sqlite:…)")]
+    UnsupportedUrl { url: String },
+    #[error("cannot migrate the database: {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+    #[error("database error: {0}")]
+    Database(#[from] sqlx::Error),
+    #[error("commit interrupted on purpose after writing {0} (test fault)")]
+    Interrupted(&'static str),
+}
+
+/// A lease on a video as the store sees it: the fencing epoch the commit must carry.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Lease {
+    pub video_id: String,
+    pub epoch: i64,
+}
+
+/// How an attempt ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    Completed,
+    Failed,
+    Lost,
+    Released,
+}
+
+impl Outcome {
+    fn as_str(self) -> &'static str {
+        match self {
+            Outcome::Completed => "completed",
+            Outcome::Failed => "failed",
+            Outcome::Lost => "lost",
+            Outcome::Released => "released",
+        }
+    }
+}
+
+/// What a successful commit wrote.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CommitReceipt {
+    pub frames: u64,
+    pub pairs: u64,
+    pub frame_pairs: u64,
+    /// The epoch whose results were replaced, if the video had been committed before.
+    pub replaced_epoch: Option<i64>,
+}
+
+/// A video's bookkeeping as stored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VideoRecord {
+    pub id: String,
+    pub job_id: i64,
+    pub state: String,
+    pub attempts: i32,
+    pub last_error: Option<String>,
+    pub current_epoch: i64,
+    pub committed_epoch: Option<i64>,
+    pub stale_commits: i32,
+    pub frame_count: Option<i32>,
+    pub pair_count: Option<i32>,
+}
+
+/// Row counts of one video's results.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ResultCounts {
+    pub frames: i64,
+    pub pairs: i64,
+    pub frame_pairs: i64,
+}
+
+/// Where a commit stops on purpose, for testing that a commit dying half-way changes nothing.
+#[doc(hidden)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fault {
+    AfterPairs,
+}
+
+#[derive(Debug, Clone)]
+enum Backend {
+    Postgres(sqlx::PgPool),
+    Sqlite(sqlx::SqlitePool),
+}
+
+/// The store, over Postgres or SQLite.
+#[derive(Debug, Clone)]
+pub struct Store {
+    backend: Backend,
+}
+
+macro_rules! dispatch {
+    ($self:ident, $pool:ident => $body:expr) => {
+        match &$self.backend {
+            Backend::Postgres($pool) => {
+                use postgres as backend;
+                $body
+            }
+            Backend::Sqlite($pool) => {
+                use sqlite as backend;
+                $body
+            }
+        }
+    };
+}
+
+impl Store {
+    /// Connects to `postgres://…` or `sqlite:PATH` (created if missing) / `sqlite::memory:`.
+    pub async fn connect(url: &str) -> Result<Self, StoreError> {
+        let backend = if url.starts_with("postgres://") || url.starts_with("postgresql://") {
+            let pool = sqlx::postgres::PgPoolOptions::new()
+                .max_connections(16)
+                .acquire_timeout(Duration::from_secs(30))
+                .connect(url)
+                .await?;
+            Backend::Postgres(pool)
+        } else if url.starts_with("sqlite:") {
+            use std::str::FromStr;
+            let options = sqlx::sqlite::SqliteConnectOptions::from_str(url)?
+                .create_if_missing(true)
+                .foreign_keys(true)
+                .journal_mode(sqlx::sqlite::SqliteJournalMode::Wal)
+                .busy_timeout(Duration::from_secs(30));
+            // An in-memory database exists once per connection: keep exactly one.
+            let max = if url.contains(":memory:") { 1 } else { 4 };
+            let pool = sqlx::sqlite::SqlitePoolOptions::new()
+                .max_connections(max)
+                .connect_with(options)
+                .await?;
+            Backend::Sqlite(pool)
+        } else {
+            return Err(StoreError::UnsupportedUrl { url: url.to_owned() });
+        };
+        Ok(Self { backend })
+    }
+
+    /// Applies the embedded migrations (idempotent).
+    pub async fn migrate(&self) -> Result<(), StoreError> {
+        match &self.backend {
+            Backend::Postgres(pool) => sqlx::migrate!("../../migrations/postgres").run(pool).await?,
+            Backend::Sqlite(pool) => sqlx::migrate!("../../migrations/sqlite").run(pool).await?,
+        }
+        Ok(())
+    }
+
+    pub fn backend_name(&self) -> &'static str {
+        match self.backend {
+            Backend::Postgres(_) => "postgres",
+            Backend::Sqlite(_) => "sqlite",
+        }
+    }
+
+    /// The id of a parameter set, stored once: the same parameters always get the same id.
+    pub async fn parameter_set(&self, parameters: &serde_json::Value) -> Result<i64, StoreError> {
+        // serde_json's maps are ordered by key, so this text is canonical.
+        let canonical = serde_json::to_string(parameters).expect("JSON values serialise");
+        let digest = sha256_hex(canonical.as_bytes());
+        dispatch!(self, pool => backend::parameter_set(pool, &digest, &canonical).await)
+    }
+
+    /// Creates a job, or returns the existing one with the same idempotency key.
+    pub async fn create_job(&self, job: &NewJob) -> Result<i64, StoreError> {
+        dispatch!(self, pool => backend::create_job(pool, job).await)
+    }
+
+    /// Adds videos to a job. A video already known keeps its state and results.
+    pub async fn add_videos(&self, job_id: i64, videos: &[NewVideo]) -> Result<u64, StoreError> {
+        dispatch!(self, pool => backend::add_videos(pool, job_id, videos).await)
+    }
+
+    /// Starts an attempt: raises the video's epoch, marks it leased, and records the attempt.
+    /// The returned epoch is the fence every later write of this attempt must carry.
+    pub async fn lease(&self, video_id: &str, worker: &str) -> Result<Lease, StoreError> {
+        dispatch!(self, pool => backend::lease(pool, video_id, worker).await)
+    }
+
+    /// Records how an attempt ended (no-op if a newer lease exists for the video).
+    pub async fn finish_attempt(&self, lease: &Lease, outcome: Outcome, error: Option<&str>) -> Result<(), StoreError> {
+        dispatch!(self, pool => backend::finish_attempt(pool, lease, outcome.as_str(), error).await)
+    }
+
+    /// The fenced commit (see the crate docs).
+    pub async fn commit(&self, lease: &Lease, results: &VideoResults) -> Result<CommitReceipt, StoreError> {
+        self.commit_with_fault(lease, results, None).await
+    }
+
+    #[doc(hidden)]
+    pub async fn commit_with_fault(
+        &self,
+        lease: &Lease,
+        results: &VideoResults,
+        fault: Option<Fault>,
+    ) -> Result<CommitReceipt, StoreError> {
+        results.validate().map_err(|p| StoreError::InvalidRow {
+            video_id: lease.video_id.clone(),
+            row: p.row,
+            problem: p.problem,
+        })?;
+        let outcome = dispatch!(self, pool => backend::commit(pool, lease, results, fault).await);
+        if let Err(StoreError::StaleEpoch { .. }) = &outcome {
+            // Counted outside the rolled-back transaction, so the count survives.
+            dispatch!(self, pool => backend::count_stale(pool, &lease.video_id).await)?;
+            tracing::warn!(video_id = %lease.video_id, epoch = lease.epoch, "stale commit rejected");
+        }
+        outcome
+    }
+
+    /// One numeric column of a query, in order (tests of the analyst views).
+    #[doc(hidden)]
+    pub async fn numbers_for_tests(&self, sql: &'static str) -> Result<Vec<Option<f64>>, StoreError> {
+        let rows: Vec<(Option<f64>,)> = match &self.backend {
+            Backend::Postgres(pool) => sqlx::query_as(sql).fetch_all(pool).await?,
+            Backend::Sqlite(pool) => sqlx::query_as(sql).fetch_all(pool).await?,
+        };
+        Ok(rows.into_iter().map(|(v,)| v).collect())
+    }
+
+    /// Runs one statement as is, bypassing validation (tests of the schema's constraints).
+    #[doc(hidden)]
+    pub async fn execute_raw_for_tests(&self, sql: &'static str) -> Result<(), StoreError> {
+        match &self.backend {
+            Backend::Postgres(pool) => sqlx::query(sql).execute(pool).await.map(drop)?,
+            Backend::Sqlite(pool) => sqlx::query(sql).execute(pool).await.map(drop)?,
+        }
+        Ok(())
+    }
+
+    pub async fn video(&self, video_id: &str) -> Result<VideoRecord, StoreError> {
+        dispatch!(self, pool => backend::video(pool, video_id).await)
+    }
+
+    pub async fn result_counts(&self, video_id: &str) -> Result<ResultCounts, StoreError> {
+        dispatch!(self, pool => backend::result_counts(pool, video_id).await)
+    }
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}

@@ -1,0 +1,331 @@
+//! The rows a video's results are made of, and the checks they pass before any write.
+//!
+//! Validation here gives errors that name the row and the problem; the schema's CHECK
+//! constraints are the backstop for anything that reaches the database another way.
+
+use serde::{Deserialize, Serialize};
+
+/// A unit quaternion `w + xi + yj + zk`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Quaternion {
+    pub w: f64,
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+impl Quaternion {
+    pub const IDENTITY: Quaternion = Quaternion {
+        w: 1.0,
+        x: 0.0,
+        y: 0.0,
+        z: 0.0,
+    };
+
+    pub fn norm(&self) -> f64 {
+        (self.w * self.w + self.x * self.x + self.y * self.y + self.z * self.z).sqrt()
+    }
+
+    /// The rotation's angle in degrees, 0 to 180.
+    pub fn angle_deg(&self) -> f64 {
+        (2.0 * self.w.abs().min(1.0).acos()).to_degrees()
+    }
+}
+
+/// How a pose's translation got its metres.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ScaleSource {
+    DepthModel,
+    CameraHeight,
+    /// No scale could be fitted: the translation is unknown and stored as NULL.
+    None,
+}
+
+impl ScaleSource {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ScaleSource::DepthModel => "depth_model",
+            ScaleSource::CameraHeight => "camera_height",
+            ScaleSource::None => "none",
+        }
+    }
+}
+
+/// Which stage of the search found a pair.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FoundBy {
+    Window,
+    Propagation,
+}
+
+impl FoundBy {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FoundBy::Window => "window",
+            FoundBy::Propagation => "propagation",
+        }
+    }
+}
+
+/// A submitted batch of videos.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewJob {
+    /// A repeated submit with the same key returns the first job instead of a new one.
+    pub idempotency_key: Option<String>,
+    pub parameter_set_id: i64,
+    pub priority: i32,
+}
+
+/// A video as a manifest or a client describes it.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct NewVideo {
+    pub id: String,
+    pub source_uri: String,
+    pub title: Option<String>,
+    pub duration_s: Option<f64>,
+    pub category: Option<String>,
+    pub width: Option<i32>,
+    pub height: Option<i32>,
+    pub fps: Option<f64>,
+    /// The rest of the manifest row.
+    pub metadata: serde_json::Value,
+    pub projection: Option<String>,
+}
+
+/// One sampled frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameRow {
+    pub index: u32,
+    pub time_s: f64,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// Yaw and pitch of one view, in degrees.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Angles {
+    pub yaw_deg: f64,
+    pub pitch_deg: f64,
+}
+
+/// A kept view pair: the pose of view b in view a's camera frame (x_b = R·x_a + t).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PairRow {
+    pub frame_a: u32,
+    pub frame_b: u32,
+    /// Index of each side's initial view in the parameter set's view list.
+    pub view_a: u16,
+    pub view_b: u16,
+    pub time_a_s: f64,
+    pub time_b_s: f64,
+    /// The views as stored (after refinement, if any).
+    pub a: Angles,
+    pub b: Angles,
+    /// Where refinement started.
+    pub initial_a: Angles,
+    pub initial_b: Angles,
+    pub fov_deg: f64,
+    pub size_px: u32,
+    pub mu: f64,
+    pub rotation: Quaternion,
+    /// Metres; `None` exactly when `scale_source` is `None`.
+    pub translation_m: Option<[f64; 3]>,
+    pub sigma: Option<f64>,
+    pub scale_source: ScaleSource,
+    pub found_by: FoundBy,
+    pub refined: bool,
+    pub model_name: String,
+    pub model_version: String,
+}
+
+impl PairRow {
+    /// Length of the metric translation, if there is one.
+    pub fn translation_norm_m(&self) -> Option<f64> {
+        self.translation_m
+            .map(|t| (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt())
+    }
+}
+
+/// The panorama-to-panorama pose of frame b in frame a.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FramePairRow {
+    pub frame_a: u32,
+    pub frame_b: u32,
+    pub rotation: Quaternion,
+    pub translation_m: Option<[f64; 3]>,
+    pub sigma: Option<f64>,
+    pub scale_source: ScaleSource,
+    /// How many view pairs support it.
+    pub view_pairs: u32,
+}
+
+/// Everything one mining run of a video produced, committed as one unit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VideoResults {
+    pub parameter_set_id: i64,
+    pub frames: Vec<FrameRow>,
+    pub pairs: Vec<PairRow>,
+    pub frame_pairs: Vec<FramePairRow>,
+    pub summary: serde_json::Value,
+}
+
+/// How far a quaternion's norm may be from 1.
+pub const UNIT_TOLERANCE: f64 = 1e-6;
+
+/// A row that must not be stored, and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RowProblem {
+    pub row: String,
+    pub problem: String,
+}
+
+fn check_finite(row: &str, fields: &[(&str, f64)]) -> Result<(), RowProblem> {
+    for (name, v) in fields {
+        if !v.is_finite() {
+            return Err(RowProblem {
+                row: row.to_owned(),
+                problem: format!("{name} is {v}, not a finite number"),
+            });
+        }
+    }
+    Ok(())
+}
+
+fn check_pose(
+    row: &str,
+    q: &Quaternion,
+    t: &Option<[f64; 3]>,
+    sigma: Option<f64>,
+    source: ScaleSource,
+) -> Result<(), RowProblem> {
+    let bad = |problem: String| RowProblem {
+        row: row.to_owned(),
+        problem,
+    };
+    check_finite(row, &[("qw", q.w), ("qx", q.x), ("qy", q.y), ("qz", q.z)])?;
+    if (q.norm() - 1.0).abs() >= UNIT_TOLERANCE {
+        return Err(bad(format!(
+            "rotation quaternion has norm {} (must be 1 within {UNIT_TOLERANCE})",
+            q.norm()
+        )));
+    }
+    if let Some(t) = t {
+        check_finite(row, &[("tx_m", t[0]), ("ty_m", t[1]), ("tz_m", t[2])])?;
+    }
+    if t.is_none() != (source == ScaleSource::None) {
+        return Err(bad(format!(
+            "translation {} but scale source {}",
+            if t.is_some() { "present" } else { "missing" },
+            source.as_str()
+        )));
+    }
+    if let Some(s) = sigma
+        && !(s.is_finite() && s > 0.0)
+    {
+        return Err(bad(format!("scale σ = {s} must be a positive finite number")));
+    }
+    Ok(())
+}
+
+impl VideoResults {
+    /// Checks every row; the first problem found is returned.
+    pub fn validate(&self) -> Result<(), RowProblem> {
+        let mut seen = std::collections::HashSet::new();
+        for f in &self.frames {
+            let row = format!("frame {}", f.index);
+            check_finite(&row, &[("time_s", f.time_s)])?;
+            if f.time_s < 0.0 || f.width == 0 || f.height == 0 {
+                return Err(RowProblem {
+                    row,
+                    problem: format!(
+                        "time {} s and size {}×{} must be non-negative and non-empty",
+                        f.time_s, f.width, f.height
+                    ),
+                });
+            }
+            if !seen.insert(f.index) {
+                return Err(RowProblem {
+                    row,
+                    problem: "appears twice".into(),
+                });
+            }
+        }
+        let frame_exists = |i: u32| seen.contains(&i);
+        let order = |row: &str, a: u32, b: u32| -> Result<(), RowProblem> {
+            if a >= b {
+                return Err(RowProblem {
+                    row: row.to_owned(),
+                    problem: format!("frame a ({a}) must come before frame b ({b})"),
+                });
+            }
+            for i in [a, b] {
+                if !frame_exists(i) {
+                    return Err(RowProblem {
+                        row: row.to_owned(),
+                        problem: format!("refers to frame {i}, which is not among the video's frames"),
+                    });
+                }
+            }
+            Ok(())
+        };
+        let mut keys = std::collections::HashSet::new();
+        for p in &self.pairs {
+            let row = format!(
+                "pair of frames ({}, {}) views ({}, {})",
+                p.frame_a, p.frame_b, p.view_a, p.view_b
+            );
+            order(&row, p.frame_a, p.frame_b)?;
+            check_finite(
+                &row,
+                &[
+                    ("time_a_s", p.time_a_s),
+                    ("time_b_s", p.time_b_s),
+                    ("yaw_a_deg", p.a.yaw_deg),
+                    ("pitch_a_deg", p.a.pitch_deg),
+                    ("yaw_b_deg", p.b.yaw_deg),
+                    ("pitch_b_deg", p.b.pitch_deg),
+                    ("initial_yaw_a_deg", p.initial_a.yaw_deg),
+                    ("initial_pitch_a_deg", p.initial_a.pitch_deg),
+                    ("initial_yaw_b_deg", p.initial_b.yaw_deg),
+                    ("initial_pitch_b_deg", p.initial_b.pitch_deg),
+                    ("fov_deg", p.fov_deg),
+                    ("mu", p.mu),
+                ],
+            )?;
+            if p.time_a_s >= p.time_b_s {
+                return Err(RowProblem {
+                    row,
+                    problem: format!("time a ({} s) must be before time b ({} s)", p.time_a_s, p.time_b_s),
+                });
+            }
+            if !(p.fov_deg > 0.0 && p.fov_deg < 180.0) || p.size_px < 2 {
+                return Err(RowProblem {
+                    row,
+                    problem: format!("view of {}° and {} px is not a valid view", p.fov_deg, p.size_px),
+                });
+            }
+            check_pose(&row, &p.rotation, &p.translation_m, p.sigma, p.scale_source)?;
+            if !keys.insert((p.frame_a, p.frame_b, p.view_a, p.view_b)) {
+                return Err(RowProblem {
+                    row,
+                    problem: "appears twice".into(),
+                });
+            }
+        }
+        let mut keys = std::collections::HashSet::new();
+        for fp in &self.frame_pairs {
+            let row = format!("frame pair ({}, {})", fp.frame_a, fp.frame_b);
+            order(&row, fp.frame_a, fp.frame_b)?;
+            check_pose(&row, &fp.rotation, &fp.translation_m, fp.sigma, fp.scale_source)?;
+            if fp.view_pairs == 0 || !keys.insert((fp.frame_a, fp.frame_b)) {
+                return Err(RowProblem {
+                    row,
+                    problem: "needs at least one supporting view pair and must appear once".into(),
+                });
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,433 @@
+//! The Postgres backend. Results go in with COPY (text format) inside the commit's
+//! transaction: the fastest bulk path Postgres has, and still all-or-nothing.
+
+use crate::model::*;
+use crate::{CommitReceipt, Fault, Lease, ResultCounts, StoreError, VideoRecord};
+use sqlx::PgPool;
+use std::fmt::Write;
+
+pub(crate) async fn parameter_set(pool: &PgPool, digest: &str, canonical: &str) -> Result<i64, StoreError> {
+    sqlx::query(
+        "INSERT INTO parameter_sets (digest, parameters) VALUES ($1, $2::jsonb) ON CONFLICT (digest) DO NOTHING",
+    )
+    .bind(digest)
+    .bind(canonical)
+    .execute(pool)
+    .await?;
+    let (id,): (i64,) = sqlx::query_as("SELECT id FROM parameter_sets WHERE digest = $1")
+        .bind(digest)
+        .fetch_one(pool)
+        .await?;
+    Ok(id)
+}
+
+pub(crate) async fn create_job(pool: &PgPool, job: &NewJob) -> Result<i64, StoreError> {
+    let inserted: Option<(i64,)> = sqlx::query_as(
+        "INSERT INTO jobs (idempotency_key, parameter_set_id, priority) VALUES ($1, $2, $3)
+         ON CONFLICT (idempotency_key) DO NOTHING RETURNING id",
+    )
+    .bind(&job.idempotency_key)
+    .bind(job.parameter_set_id)
+    .bind(job.priority)
+    .fetch_optional(pool)
+    .await?;
+    if let Some((id,)) = inserted {
+        return Ok(id);
+    }
+    let (id,): (i64,) = sqlx::query_as("SELECT id FROM jobs WHERE idempotency_key = $1")
+        .bind(&job.idempotency_key)
+        .fetch_one(pool)
+        .await?;
+    Ok(id)
+}
+
+pub(crate) async fn add_videos(pool: &PgPool, job_id: i64, videos: &[NewVideo]) -> Result<u64, StoreError> {
+    let mut tx = pool.begin().await?;
+    let col = |f: fn(&NewVideo) -> Option<String>| videos.iter().map(f).collect::<Vec<_>>();
+    let added = sqlx::query(
+        "INSERT INTO videos (id, job_id, source_uri, title, duration_s, category, width, height, fps, metadata, projection)
+         SELECT u.id, $1, u.source_uri, u.title, u.duration_s, u.category, u.width, u.height, u.fps, u.metadata::jsonb, u.projection
+         FROM UNNEST($2::text[], $3::text[], $4::text[], $5::float8[], $6::text[], $7::int[], $8::int[], $9::float8[], $10::text[], $11::text[])
+              AS u(id, source_uri, title, duration_s, category, width, height, fps, metadata, projection)
+         ON CONFLICT (id) DO NOTHING",
+    )
+    .bind(job_id)
+    .bind(videos.iter().map(|v| v.id.clone()).collect::<Vec<_>>())
+    .bind(videos.iter().map(|v| v.source_uri.clone()).collect::<Vec<_>>())
+    .bind(col(|v| v.title.clone()))
+    .bind(videos.iter().map(|v| v.duration_s).collect::<Vec<_>>())
+    .bind(col(|v| v.category.clone()))
+    .bind(videos.iter().map(|v| v.width).collect::<Vec<_>>())
+    .bind(videos.iter().map(|v| v.height).collect::<Vec<_>>())
+    .bind(videos.iter().map(|v| v.fps).collect::<Vec<_>>())
+    .bind(videos.iter().map(|v| metadata_text(&v.metadata)).collect::<Vec<_>>())
+    .bind(col(|v| v.projection.clone()))
+    .execute(&mut *tx)
+    .await?
+    .rows_affected();
+    sqlx::query("UPDATE jobs SET video_count = (SELECT count(*) FROM videos WHERE job_id = $1), updated_at = now() WHERE id = $1")
+        .bind(job_id)
+        .execute(&mut *tx)
+        .await?;
+    tx.commit().await?;
+    Ok(added)
+}
+
+pub(crate) fn metadata_text(v: &serde_json::Value) -> String {
+    if v.is_null() { "{}".into() } else { v.to_string() }
+}
+
+pub(crate) async fn lease(pool: &PgPool, video_id: &str, worker: &str) -> Result<Lease, StoreError> {
+    let mut tx = pool.begin().await?;
+    let row: Option<(i64,)> = sqlx::query_as(
+        "UPDATE videos SET current_epoch = current_epoch + 1, attempts = attempts + 1, state = 'leased', updated_at = now()
+         WHERE id = $1 RETURNING current_epoch",
+    )
+    .bind(video_id)
+    .fetch_optional(&mut *tx)
+    .await?;
+    let (epoch,) = row.ok_or_else(|| StoreError::UnknownVideo(video_id.to_owned()))?;
+    // Whoever held the video before has lost it.
+    sqlx::query("UPDATE attempts SET outcome = 'lost', ended_at = now() WHERE video_id = $1 AND outcome = 'running'")
+        .bind(video_id)
+        .execute(&mut *tx)
+        .await?;
+    sqlx::query("INSERT INTO attempts (video_id, epoch, worker) VALUES ($1, $2, $3)")
+        .bind(video_id)
+        .bind(epoch)
+        .bind(worker)
+        .execute(&mut *tx)
+        .await?;
+    tx.commit().await?;
+    Ok(Lease {
+        video_id: video_id.to_owned(),
+        epoch,
+    })
+}
+
+pub(crate) async fn finish_attempt(
+    pool: &PgPool,
+    lease: &Lease,
+    outcome: &str,
+    error: Option<&str>,
+) -> Result<(), StoreError> {
+    let mut tx = pool.begin().await?;
+    sqlx::query(
+        "UPDATE attempts SET outcome = $3, error = $4, ended_at = now() WHERE video_id = $1 AND epoch = $2 AND outcome = 'running'",
+    )
+    .bind(&lease.video_id)
+    .bind(lease.epoch)
+    .bind(outcome)
+    .bind(error)
+    .execute(&mut *tx)
+    .await?;
+    sqlx::query(
+        "UPDATE videos SET last_error = coalesce($3, last_error), updated_at = now(),
+                state = CASE $4 WHEN 'failed' THEN 'failed' WHEN 'completed' THEN state ELSE 'queued' END
+         WHERE id = $1 AND current_epoch = $2",
+    )
+    .bind(&lease.video_id)
+    .bind(lease.epoch)
+    .bind(error)
+    .bind(outcome)
+    .execute(&mut *tx)
+    .await?;
+    tx.commit().await?;
+    Ok(())
+}
+
+pub(crate) async fn count_stale(pool: &PgPool, video_id: &str) -> Result<(), StoreError> {
+    sqlx::query("UPDATE videos SET stale_commits = stale_commits + 1 WHERE id = $1")
+        .bind(video_id)
+        .execute(pool)
+        .await?;
+    Ok(())
+}
+
+pub(crate) async fn commit(
+    pool: &PgPool,
+    lease: &Lease,
+    results: &VideoResults,
+    fault: Option<Fault>,
+) -> Result<CommitReceipt, StoreError> {
+    let mut tx = pool.begin().await?;
+    // The row lock orders concurrent commits of one video; the epoch check is the fence.
+    let locked: Option<(i64, Option<i64>)> =
+        sqlx::query_as("SELECT current_epoch, committed_epoch FROM videos WHERE id = $1 FOR UPDATE")
+            .bind(&lease.video_id)
+            .fetch_optional(&mut *tx)
+            .await?;
+    let (current, previous) = locked.ok_or_else(|| StoreError::UnknownVideo(lease.video_id.clone()))?;
+    if current != lease.epoch {
+        return Err(StoreError::StaleEpoch {
+            video_id: lease.video_id.clone(),
+            epoch: lease.epoch,
+            current,
+        });
+    }
+    // Children first (pairs and frame pairs reference frames).
+    for delete in [
+        "DELETE FROM pairs WHERE video_id = $1",
+        "DELETE FROM frame_pairs WHERE video_id = $1",
+        "DELETE FROM frames WHERE video_id = $1",
+    ] {
+        sqlx::query(delete).bind(&lease.video_id).execute(&mut *tx).await?;
+    }
+    let v = &lease.video_id;
+    let frames = copy(
+        &mut tx,
+        "COPY frames (video_id, frame_index, time_s, width, height) FROM STDIN",
+        |buf| {
+            for f in &results.frames {
+                row(buf, &[&text(v), &f.index, &f.time_s, &f.width, &f.height]);
+            }
+        },
+    )
+    .await?;
+    let pairs = copy(&mut tx, &format!("COPY pairs ({PAIR_COLUMNS}) FROM STDIN"), |buf| {
+        for p in &results.pairs {
+            pair_row(buf, v, p, results.parameter_set_id, lease.epoch);
+        }
+    })
+    .await?;
+    if fault == Some(Fault::AfterPairs) {
+        return Err(StoreError::Interrupted("pairs"));
+    }
+    let frame_pairs = copy(
+        &mut tx,
+        &format!("COPY frame_pairs ({FRAME_PAIR_COLUMNS}) FROM STDIN"),
+        |buf| {
+            for fp in &results.frame_pairs {
+                let t = fp.translation_m;
+                row(
+                    buf,
+                    &[
+                        &text(v),
+                        &fp.frame_a,
+                        &fp.frame_b,
+                        &fp.rotation.w,
+                        &fp.rotation.x,
+                        &fp.rotation.y,
+                        &fp.rotation.z,
+                        &t.map(|t| t[0]),
+                        &t.map(|t| t[1]),
+                        &t.map(|t| t[2]),
+                        &fp.sigma,
+                        &text(fp.scale_source.as_str()),
+                        &fp.view_pairs,
+                        &lease.epoch,
+                    ],
+                );
+            }
+        },
+    )
+    .await?;
+    sqlx::query(
+        "UPDATE videos SET committed_epoch = $2, state = 'done', frame_count = $3, pair_count = $4,
+                summary = $5::jsonb, last_error = NULL, updated_at = now() WHERE id = $1",
+    )
+    .bind(v)
+    .bind(lease.epoch)
+    .bind(frames as i32)
+    .bind(pairs as i32)
+    .bind(metadata_text(&results.summary))
+    .execute(&mut *tx)
+    .await?;
+    sqlx::query("UPDATE attempts SET outcome = 'completed', ended_at = now() WHERE video_id = $1 AND epoch = $2")
+        .bind(v)
+        .bind(lease.epoch)
+        .execute(&mut *tx)
+        .await?;
+    tx.commit().await?;
+    Ok(CommitReceipt {
+        frames,
+        pairs,
+        frame_pairs,
+        replaced_epoch: previous,
+    })
+}
+
+pub(crate) const PAIR_COLUMNS: &str = "video_id, frame_a, frame_b, view_a, view_b, time_a_s, time_b_s, \
+    yaw_a_deg, pitch_a_deg, yaw_b_deg, pitch_b_deg, initial_yaw_a_deg, initial_pitch_a_deg, initial_yaw_b_deg, \
+    initial_pitch_b_deg, fov_deg, size_px, mu, qw, qx, qy, qz, rotation_deg, tx_m, ty_m, tz_m, translation_norm_m, sigma, \
+    scale_source, found_by, \
+    refined, model_name, model_version, parameter_set_id, lease_epoch";
+
+const FRAME_PAIR_COLUMNS: &str =
+    "video_id, frame_a, frame_b, qw, qx, qy, qz, tx_m, ty_m, tz_m, sigma, scale_source, view_pairs, lease_epoch";
+
+/// One pair as a COPY text row (public for the benchmark, which copies the same bytes into
+/// a bare table).
+#[doc(hidden)]
+pub fn pair_row(buf: &mut String, video_id: &str, p: &PairRow, parameter_set_id: i64, epoch: i64) {
+    let t = p.translation_m;
+    row(
+        buf,
+        &[
+            &text(video_id),
+            &p.frame_a,
+            &p.frame_b,
+            &p.view_a,
+            &p.view_b,
+            &p.time_a_s,
+            &p.time_b_s,
+            &p.a.yaw_deg,
+            &p.a.pitch_deg,
+            &p.b.yaw_deg,
+            &p.b.pitch_deg,
+            &p.initial_a.yaw_deg,
+            &p.initial_a.pitch_deg,
+            &p.initial_b.yaw_deg,
+            &p.initial_b.pitch_deg,
+            &p.fov_deg,
+            &p.size_px,
+            &p.mu,
+            &p.rotation.w,
+            &p.rotation.x,
+            &p.rotation.y,
+            &p.rotation.z,
+            &p.rotation.angle_deg(),
+            &t.map(|t| t[0]),
+            &t.map(|t| t[1]),
+            &t.map(|t| t[2]),
+            &p.translation_norm_m(),
+            &p.sigma,
+            &text(p.scale_source.as_str()),
+            &text(p.found_by.as_str()),
+            &p.refined,
+            &text(&p.model_name),
+            &text(&p.model_version),
+            &parameter_set_id,
+            &epoch,
+        ],
+    );
+}
+
+/// A value in COPY's text format.
+pub(crate) trait CopyField {
+    fn write(&self, buf: &mut String);
+}
+
+/// Text, escaped for COPY (backslash, tab, newline, carriage return).
+pub(crate) struct Text<'a>(&'a str);
+
+pub(crate) fn text(s: &str) -> Text<'_> {
+    Text(s)
+}
+
+impl CopyField for Text<'_> {
+    fn write(&self, buf: &mut String) {
+        for c in self.0.chars() {
+            match c {
+                '\\' => buf.push_str("\\\\"),
+                '\t' => buf.push_str("\\t"),
+                '\n' => buf.push_str("\\n"),
+                '\r' => buf.push_str("\\r"),
+                c => buf.push(c),
+            }
+        }
+    }
+}
+
+macro_rules! display_field {
+    ($($t:ty),*) => {$(
+        impl CopyField for $t {
+            fn write(&self, buf: &mut String) {
+                // Display of floats is the shortest text that reads back to the same value.
+                let _ = write!(buf, "{}", self);
+            }
+        }
+    )*};
+}
+display_field!(f64, u32, u16, i64);
+
+impl CopyField for bool {
+    fn write(&self, buf: &mut String) {
+        buf.push(if *self { 't' } else { 'f' });
+    }
+}
+
+impl<T: CopyField> CopyField for Option<T> {
+    fn write(&self, buf: &mut String) {
+        match self {
+            Some(v) => v.write(buf),
+            None => buf.push_str("\\N"),
+        }
+    }
+}
+
+pub(crate) fn row(buf: &mut String, fields: &[&dyn CopyField]) {
+    for (i, f) in fields.iter().enumerate() {
+        if i > 0 {
+            buf.push('\t');
+        }
+        f.write(buf);
+    }
+    buf.push('\n');
+}
+
+/// Runs one COPY with the rows `fill` writes, in chunks so memory stays bounded.
+async fn copy(
+    conn: &mut sqlx::PgConnection,
+    statement: &str,
+    fill: impl FnOnce(&mut String),
+) -> Result<u64, StoreError> {
+    let mut buf = String::new();
+    fill(&mut buf);
+    let mut copy = conn.copy_in_raw(statement).await?;
+    for chunk in buf.as_bytes().chunks(1 << 20) {
+        copy.send(chunk).await?;
+    }
+    Ok(copy.finish().await?)
+}
+
+pub(crate) async fn video(pool: &PgPool, video_id: &str) -> Result<VideoRecord, StoreError> {
+    type Row = (
+        String,
+        i64,
+        String,
+        i32,
+        Option<String>,
+        i64,
+        Option<i64>,
+        i32,
+        Option<i32>,
+        Option<i32>,
+    );
+    let row: Option<Row> = sqlx::query_as(
+        "SELECT id, job_id, state, attempts, last_error, current_epoch, committed_epoch, stale_commits, frame_count, pair_count
+         FROM videos WHERE id = $1",
+    )
+    .bind(video_id)
+    .fetch_optional(pool)
+    .await?;
+    let r = row.ok_or_else(|| StoreError::UnknownVideo(video_id.to_owned()))?;
+    Ok(VideoRecord {
+        id: r.0,
+        job_id: r.1,
+        state: r.2,
+        attempts: r.3,
+        last_error: r.4,
+        current_epoch: r.5,
+        committed_epoch: r.6,
+        stale_commits: r.7,
+        frame_count: r.8,
+        pair_count: r.9,
+    })
+}
+
+pub(crate) async fn result_counts(pool: &PgPool, video_id: &str) -> Result<ResultCounts, StoreError> {
+    let (frames, pairs, frame_pairs): (i64, i64, i64) = sqlx::query_as(
+        "SELECT (SELECT count(*) FROM frames WHERE video_id = $1),
+                (SELECT count(*) FROM pairs WHERE video_id = $1),
+                (SELECT count(*) FROM frame_pairs WHERE video_id = $1)",
+    )
+    .bind(video_id)
+    .fetch_one(pool)
+    .await?;
+    Ok(ResultCounts {
+        frames,
+        pairs,
+        frame_pairs,
+    })
+}

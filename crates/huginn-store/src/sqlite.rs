@@ -1,0 +1,339 @@
+//! The SQLite backend, for `huginn mine` on one machine. Same schema and semantics as
+//! Postgres; SQLite has one writer at a time, so a commit takes the write lock first.
+
+use crate::model::*;
+use crate::postgres::metadata_text;
+use crate::{CommitReceipt, Fault, Lease, ResultCounts, StoreError, VideoRecord};
+use sqlx::SqlitePool;
+
+pub(crate) async fn parameter_set(pool: &SqlitePool, digest: &str, canonical: &str) -> Result<i64, StoreError> {
+    sqlx::query("INSERT INTO parameter_sets (digest, parameters) VALUES (?, ?) ON CONFLICT (digest) DO NOTHING")
+        .bind(digest)
+        .bind(canonical)
+        .execute(pool)
+        .await?;
+    let (id,): (i64,) = sqlx::query_as("SELECT id FROM parameter_sets WHERE digest = ?")
+        .bind(digest)
+        .fetch_one(pool)
+        .await?;
+    Ok(id)
+}
+
+pub(crate) async fn create_job(pool: &SqlitePool, job: &NewJob) -> Result<i64, StoreError> {
+    let inserted: Option<(i64,)> = sqlx::query_as(
+        "INSERT INTO jobs (idempotency_key, parameter_set_id, priority) VALUES (?, ?, ?)
+         ON CONFLICT (idempotency_key) DO NOTHING RETURNING id",
+    )
+    .bind(&job.idempotency_key)
+    .bind(job.parameter_set_id)
+    .bind(job.priority)
+    .fetch_optional(pool)
+    .await?;
+    if let Some((id,)) = inserted {
+        return Ok(id);
+    }
+    let (id,): (i64,) = sqlx::query_as("SELECT id FROM jobs WHERE idempotency_key = ?")
+        .bind(&job.idempotency_key)
+        .fetch_one(pool)
+        .await?;
+    Ok(id)
+}
+
+pub(crate) async fn add_videos(pool: &SqlitePool, job_id: i64, videos: &[NewVideo]) -> Result<u64, StoreError> {
+    let mut tx = pool.begin().await?;
+    let mut added = 0;
+    for v in videos {
+        added += sqlx::query(
+            "INSERT INTO videos (id, job_id, source_uri, title, duration_s, category, width, height, fps, metadata, projection)
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (id) DO NOTHING",
+        )
+        .bind(&v.id)
+        .bind(job_id)
+        .bind(&v.source_uri)
+        .bind(&v.title)
+        .bind(v.duration_s)
+        .bind(&v.category)
+        .bind(v.width)
+        .bind(v.height)
+        .bind(v.fps)
+        .bind(metadata_text(&v.metadata))
+        .bind(&v.projection)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+    }
+    sqlx::query(
+        "UPDATE jobs SET video_count = (SELECT count(*) FROM videos WHERE job_id = ?1), updated_at = CURRENT_TIMESTAMP
+         WHERE id = ?1",
+    )
+    .bind(job_id)
+    .execute(&mut *tx)
+    .await?;
+    tx.commit().await?;
+    Ok(added)
+}
+
+pub(crate) async fn lease(pool: &SqlitePool, video_id: &str, worker: &str) -> Result<Lease, StoreError> {
+    let mut tx = pool.begin().await?;
+    let row: Option<(i64,)> = sqlx::query_as(
+        "UPDATE videos SET current_epoch = current_epoch + 1, attempts = attempts + 1, state = 'leased',
+                updated_at = CURRENT_TIMESTAMP WHERE id = ? RETURNING current_epoch",
+    )
+    .bind(video_id)
+    .fetch_optional(&mut *tx)
+    .await?;
+    let (epoch,) = row.ok_or_else(|| StoreError::UnknownVideo(video_id.to_owned()))?;
+    sqlx::query(
+        "UPDATE attempts SET outcome = 'lost', ended_at = CURRENT_TIMESTAMP WHERE video_id = ? AND outcome = 'running'",
+    )
+    .bind(video_id)
+    .execute(&mut *tx)
+    .await?;
+    sqlx::query("INSERT INTO attempts (video_id, epoch, worker) VALUES (?, ?, ?)")
+        .bind(video_id)
+        .bind(epoch)
+        .bind(worker)
+        .execute(&mut *tx)
+        .await?;
+    tx.commit().await?;
+    Ok(Lease {
+        video_id: video_id.to_owned(),
+        epoch,
+    })
+}
+
+pub(crate) async fn finish_attempt(
+    pool: &SqlitePool,
+    lease: &Lease,
+    outcome: &str,
+    error: Option<&str>,
+) -> Result<(), StoreError> {
+    let mut tx = pool.begin().await?;
+    sqlx::query(
+        "UPDATE attempts SET outcome = ?3, error = ?4, ended_at = CURRENT_TIMESTAMP
+         WHERE video_id = ?1 AND epoch = ?2 AND outcome = 'running'",
+    )
+    .bind(&lease.video_id)
+    .bind(lease.epoch)
+    .bind(outcome)
+    .bind(error)
+    .execute(&mut *tx)
+    .await?;
+    sqlx::query(
+        "UPDATE videos SET last_error = coalesce(?3, last_error), updated_at = CURRENT_TIMESTAMP,
+                state = CASE ?4 WHEN 'failed' THEN 'failed' WHEN 'completed' THEN state ELSE 'queued' END
+         WHERE id = ?1 AND current_epoch = ?2",
+    )
+    .bind(&lease.video_id)
+    .bind(lease.epoch)
+    .bind(error)
+    .bind(outcome)
+    .execute(&mut *tx)
+    .await?;
+    tx.commit().await?;
+    Ok(())
+}
+
+pub(crate) async fn count_stale(pool: &SqlitePool, video_id: &str) -> Result<(), StoreError> {
+    sqlx::query("UPDATE videos SET stale_commits = stale_commits + 1 WHERE id = ?")
+        .bind(video_id)
+        .execute(pool)
+        .await?;
+    Ok(())
+}
+
+pub(crate) async fn commit(
+    pool: &SqlitePool,
+    lease: &Lease,
+    results: &VideoResults,
+    fault: Option<Fault>,
+) -> Result<CommitReceipt, StoreError> {
+    let mut tx = pool.begin().await?;
+    // A write first takes SQLite's write lock, so concurrent commits queue here (busy
+    // timeout) instead of both reading the epoch and then deadlocking on the upgrade.
+    sqlx::query("UPDATE videos SET updated_at = updated_at WHERE id = ?")
+        .bind(&lease.video_id)
+        .execute(&mut *tx)
+        .await?;
+    let locked: Option<(i64, Option<i64>)> =
+        sqlx::query_as("SELECT current_epoch, committed_epoch FROM videos WHERE id = ?")
+            .bind(&lease.video_id)
+            .fetch_optional(&mut *tx)
+            .await?;
+    let (current, previous) = locked.ok_or_else(|| StoreError::UnknownVideo(lease.video_id.clone()))?;
+    if current != lease.epoch {
+        return Err(StoreError::StaleEpoch {
+            video_id: lease.video_id.clone(),
+            epoch: lease.epoch,
+            current,
+        });
+    }
+    let v = &lease.video_id;
+    // Children first (pairs and frame pairs reference frames).
+    for delete in [
+        "DELETE FROM pairs WHERE video_id = ?",
+        "DELETE FROM frame_pairs WHERE video_id = ?",
+        "DELETE FROM frames WHERE video_id = ?",
+    ] {
+        sqlx::query(delete).bind(&lease.video_id).execute(&mut *tx).await?;
+    }
+    for f in &results.frames {
+        sqlx::query("INSERT INTO frames (video_id, frame_index, time_s, width, height) VALUES (?, ?, ?, ?, ?)")
+            .bind(v)
+            .bind(f.index)
+            .bind(f.time_s)
+            .bind(f.width)
+            .bind(f.height)
+            .execute(&mut *tx)
+            .await?;
+    }
+    let placeholders = vec!["?"; 35].join(", ");
+    let insert_pair = format!(
+        "INSERT INTO pairs ({}) VALUES ({placeholders})",
+        crate::postgres::PAIR_COLUMNS
+    );
+    for p in &results.pairs {
+        let t = p.translation_m;
+        sqlx::query(sqlx::AssertSqlSafe(insert_pair.as_str()))
+            .bind(v)
+            .bind(p.frame_a)
+            .bind(p.frame_b)
+            .bind(p.view_a)
+            .bind(p.view_b)
+            .bind(p.time_a_s)
+            .bind(p.time_b_s)
+            .bind(p.a.yaw_deg)
+            .bind(p.a.pitch_deg)
+            .bind(p.b.yaw_deg)
+            .bind(p.b.pitch_deg)
+            .bind(p.initial_a.yaw_deg)
+            .bind(p.initial_a.pitch_deg)
+            .bind(p.initial_b.yaw_deg)
+            .bind(p.initial_b.pitch_deg)
+            .bind(p.fov_deg)
+            .bind(p.size_px)
+            .bind(p.mu)
+            .bind(p.rotation.w)
+            .bind(p.rotation.x)
+            .bind(p.rotation.y)
+            .bind(p.rotation.z)
+            .bind(p.rotation.angle_deg())
+            .bind(t.map(|t| t[0]))
+            .bind(t.map(|t| t[1]))
+            .bind(t.map(|t| t[2]))
+            .bind(p.translation_norm_m())
+            .bind(p.sigma)
+            .bind(p.scale_source.as_str())
+            .bind(p.found_by.as_str())
+            .bind(p.refined)
+            .bind(&p.model_name)
+            .bind(&p.model_version)
+            .bind(results.parameter_set_id)
+            .bind(lease.epoch)
+            .execute(&mut *tx)
+            .await?;
+    }
+    if fault == Some(Fault::AfterPairs) {
+        return Err(StoreError::Interrupted("pairs"));
+    }
+    for fp in &results.frame_pairs {
+        let t = fp.translation_m;
+        sqlx::query(
+            "INSERT INTO frame_pairs (video_id, frame_a, frame_b, qw, qx, qy, qz, tx_m, ty_m, tz_m, sigma, scale_source,
+                                      view_pairs, lease_epoch)
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        )
+        .bind(v)
+        .bind(fp.frame_a)
+        .bind(fp.frame_b)
+        .bind(fp.rotation.w)
+        .bind(fp.rotation.x)
+        .bind(fp.rotation.y)
+        .bind(fp.rotation.z)
+        .bind(t.map(|t| t[0]))
+        .bind(t.map(|t| t[1]))
+        .bind(t.map(|t| t[2]))
+        .bind(fp.sigma)
+        .bind(fp.scale_source.as_str())
+        .bind(fp.view_pairs)
+        .bind(lease.epoch)
+        .execute(&mut *tx)
+        .await?;
+    }
+    sqlx::query(
+        "UPDATE videos SET committed_epoch = ?2, state = 'done', frame_count = ?3, pair_count = ?4, summary = ?5,
+                last_error = NULL, updated_at = CURRENT_TIMESTAMP WHERE id = ?1",
+    )
+    .bind(v)
+    .bind(lease.epoch)
+    .bind(results.frames.len() as i64)
+    .bind(results.pairs.len() as i64)
+    .bind(metadata_text(&results.summary))
+    .execute(&mut *tx)
+    .await?;
+    sqlx::query(
+        "UPDATE attempts SET outcome = 'completed', ended_at = CURRENT_TIMESTAMP WHERE video_id = ? AND epoch = ?",
+    )
+    .bind(v)
+    .bind(lease.epoch)
+    .execute(&mut *tx)
+    .await?;
+    tx.commit().await?;
+    Ok(CommitReceipt {
+        frames: results.frames.len() as u64,
+        pairs: results.pairs.len() as u64,
+        frame_pairs: results.frame_pairs.len() as u64,
+        replaced_epoch: previous,
+    })
+}
+
+pub(crate) async fn video(pool: &SqlitePool, video_id: &str) -> Result<VideoRecord, StoreError> {
+    type Row = (
+        String,
+        i64,
+        String,
+        i32,
+        Option<String>,
+        i64,
+        Option<i64>,
+        i32,
+        Option<i32>,
+        Option<i32>,
+    );
+    let row: Option<Row> = sqlx::query_as(
+        "SELECT id, job_id, state, attempts, last_error, current_epoch, committed_epoch, stale_commits, frame_count, pair_count
+         FROM videos WHERE id = ?",
+    )
+    .bind(video_id)
+    .fetch_optional(pool)
+    .await?;
+    let r = row.ok_or_else(|| StoreError::UnknownVideo(video_id.to_owned()))?;
+    Ok(VideoRecord {
+        id: r.0,
+        job_id: r.1,
+        state: r.2,
+        attempts: r.3,
+        last_error: r.4,
+        current_epoch: r.5,
+        committed_epoch: r.6,
+        stale_commits: r.7,
+        frame_count: r.8,
+        pair_count: r.9,
+    })
+}
+
+pub(crate) async fn result_counts(pool: &SqlitePool, video_id: &str) -> Result<ResultCounts, StoreError> {
+    let (frames, pairs, frame_pairs): (i64, i64, i64) = sqlx::query_as(
+        "SELECT (SELECT count(*) FROM frames WHERE video_id = ?1),
+                (SELECT count(*) FROM pairs WHERE video_id = ?1),
+                (SELECT count(*) FROM frame_pairs WHERE video_id = ?1)",
+    )
+    .bind(video_id)
+    .fetch_one(pool)
+    .await?;
+    Ok(ResultCounts {
+        frames,
+        pairs,
+        frame_pairs,
+    })
+}

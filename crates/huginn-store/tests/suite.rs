@@ -1,0 +1,505 @@
+//! One test suite, run against both backends: Postgres at 127.0.0.1 (a fresh database per
+//! test; `HUGINN_TEST_POSTGRES` overrides the server URL) and SQLite (a fresh file per test).
+
+use huginn_store::*;
+use serde_json::json;
+use std::sync::atomic::{AtomicU32, Ordering};
+
+/// A fresh, migrated store that cleans up after itself.
+struct TestStore {
+    store: Store,
+    cleanup: Option<(String, String)>,
+    _dir: Option<tempfile::TempDir>,
+}
+
+fn postgres_server() -> String {
+    std::env::var("HUGINN_TEST_POSTGRES").unwrap_or_else(|_| "postgres://postgres@127.0.0.1:5432".into())
+}
+
+impl TestStore {
+    async fn postgres() -> Self {
+        static N: AtomicU32 = AtomicU32::new(0);
+        let name = format!(
+            "huginn_test_{}_{}",
+            std::process::id(),
+            N.fetch_add(1, Ordering::SeqCst)
+        );
+        let admin = format!("{}/postgres", postgres_server());
+        let admin_store = Store::connect(&admin)
+            .await
+            .expect("Postgres at 127.0.0.1:5432 (scripts/services.sh)");
+        drop(admin_store);
+        let pool = sqlx::PgPool::connect(&admin).await.unwrap();
+        sqlx::query(sqlx::AssertSqlSafe(format!("CREATE DATABASE {name}")))
+            .execute(&pool)
+            .await
+            .unwrap();
+        pool.close().await;
+        let store = Store::connect(&format!("{}/{name}", postgres_server())).await.unwrap();
+        store.migrate().await.unwrap();
+        Self {
+            store,
+            cleanup: Some((admin, name)),
+            _dir: None,
+        }
+    }
+
+    async fn sqlite() -> Self {
+        let dir = tempfile::tempdir().unwrap();
+        let url = format!("sqlite:{}", dir.path().join("huginn.db").display());
+        let store = Store::connect(&url).await.unwrap();
+        store.migrate().await.unwrap();
+        Self {
+            store,
+            cleanup: None,
+            _dir: Some(dir),
+        }
+    }
+
+    async fn finish(self) {
+        let TestStore { store, cleanup, .. } = self;
+        drop(store);
+        if let Some((admin, name)) = cleanup {
+            let pool = sqlx::PgPool::connect(&admin).await.unwrap();
+            let _ = sqlx::query(sqlx::AssertSqlSafe(format!(
+                "DROP DATABASE IF EXISTS {name} WITH (FORCE)"
+            )))
+            .execute(&pool)
+            .await;
+        }
+    }
+}
+
+/// A job with `n` videos named v0, v1, ….
+async fn job_with_videos(store: &Store, n: usize) -> i64 {
+    let params = store
+        .parameter_set(&json!({"rate": 1.0, "window": 20, "tau": 4.0}))
+        .await
+        .unwrap();
+    let job = store
+        .create_job(&NewJob {
+            idempotency_key: Some("job-1".into()),
+            parameter_set_id: params,
+            priority: 0,
+        })
+        .await
+        .unwrap();
+    let videos: Vec<NewVideo> = (0..n)
+        .map(|i| NewVideo {
+            id: format!("v{i}"),
+            source_uri: format!("file:///videos/v{i}.mp4"),
+            title: Some(format!("walk {i}")),
+            duration_s: Some(60.0),
+            category: Some(if i % 2 == 0 { "Travel & Events" } else { "Sports" }.into()),
+            width: Some(3840),
+            height: Some(1920),
+            fps: Some(30.0),
+            metadata: json!({"view_count": 1000 + i}),
+            projection: Some("equirectangular".into()),
+        })
+        .collect();
+    store.add_videos(job, &videos).await.unwrap();
+    job
+}
+
+/// Results with `frames` frames, a pair for each consecutive frame pair and view offset, and
+/// one frame pair per consecutive frame pair. `tag` makes the rows of two runs tell apart.
+fn results(store_params: i64, frames: u32, tag: &str) -> VideoResults {
+    let frame_rows: Vec<FrameRow> = (0..frames)
+        .map(|i| FrameRow {
+            index: i,
+            time_s: i as f64,
+            width: 3840,
+            height: 1920,
+        })
+        .collect();
+    let s = std::f64::consts::FRAC_1_SQRT_2;
+    let rotation = Quaternion {
+        w: s,
+        x: 0.0,
+        y: s,
+        z: 0.0,
+    }; // 90° about y
+    let mut pairs = Vec::new();
+    let mut frame_pairs = Vec::new();
+    for a in 0..frames.saturating_sub(1) {
+        for view in 0..2u16 {
+            let yaw = 90.0 * view as f64;
+            pairs.push(PairRow {
+                frame_a: a,
+                frame_b: a + 1,
+                view_a: view,
+                view_b: view,
+                time_a_s: a as f64,
+                time_b_s: a as f64 + 1.0,
+                a: Angles {
+                    yaw_deg: yaw + 1.5,
+                    pitch_deg: -2.0,
+                },
+                b: Angles {
+                    yaw_deg: yaw - 1.5,
+                    pitch_deg: 1.0,
+                },
+                initial_a: Angles {
+                    yaw_deg: yaw,
+                    pitch_deg: 0.0,
+                },
+                initial_b: Angles {
+                    yaw_deg: yaw,
+                    pitch_deg: 0.0,
+                },
+                fov_deg: 90.0,
+                size_px: 512,
+                mu: 5.5,
+                rotation,
+                translation_m: Some([0.0, 0.0, 0.5 + a as f64 * 0.1]),
+                sigma: Some(1.7),
+                scale_source: ScaleSource::CameraHeight,
+                found_by: if a % 3 == 0 {
+                    FoundBy::Propagation
+                } else {
+                    FoundBy::Window
+                },
+                refined: true,
+                model_name: "huginn-sift".into(),
+                model_version: tag.into(),
+            });
+        }
+        frame_pairs.push(FramePairRow {
+            frame_a: a,
+            frame_b: a + 1,
+            rotation: Quaternion::IDENTITY,
+            translation_m: None,
+            sigma: None,
+            scale_source: ScaleSource::None,
+            view_pairs: 2,
+        });
+    }
+    VideoResults {
+        parameter_set_id: store_params,
+        frames: frame_rows,
+        pairs,
+        frame_pairs,
+        summary: json!({"tag": tag}),
+    }
+}
+
+async fn params(store: &Store) -> i64 {
+    store
+        .parameter_set(&json!({"rate": 1.0, "window": 20, "tau": 4.0}))
+        .await
+        .unwrap()
+}
+
+// ------------------------------------------------------------------------------------------
+
+async fn a_commit_stores_everything_and_marks_the_video_done(t: &TestStore) {
+    let s = &t.store;
+    job_with_videos(s, 2).await;
+    let lease = s.lease("v0", "worker-a").await.unwrap();
+    assert_eq!(lease.epoch, 1);
+    let receipt = s.commit(&lease, &results(params(s).await, 5, "run-1")).await.unwrap();
+    assert_eq!(
+        (
+            receipt.frames,
+            receipt.pairs,
+            receipt.frame_pairs,
+            receipt.replaced_epoch
+        ),
+        (5, 8, 4, None)
+    );
+    let counts = s.result_counts("v0").await.unwrap();
+    assert_eq!((counts.frames, counts.pairs, counts.frame_pairs), (5, 8, 4));
+    let v = s.video("v0").await.unwrap();
+    assert_eq!(
+        (v.state.as_str(), v.committed_epoch, v.pair_count, v.attempts),
+        ("done", Some(1), Some(8), 1)
+    );
+    assert_eq!(s.video("v1").await.unwrap().state, "queued");
+}
+
+async fn a_stale_epoch_is_rejected_writes_nothing_and_is_counted(t: &TestStore) {
+    let s = &t.store;
+    job_with_videos(s, 1).await;
+    let old = s.lease("v0", "worker-a").await.unwrap();
+    let new = s.lease("v0", "worker-b").await.unwrap(); // the lease was taken over
+    assert_eq!(new.epoch, old.epoch + 1);
+    let err = s.commit(&old, &results(params(s).await, 4, "old")).await.unwrap_err();
+    assert!(
+        matches!(
+            err,
+            StoreError::StaleEpoch {
+                epoch: 1,
+                current: 2,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert!(err.to_string().contains("stale"), "{err}");
+    let counts = s.result_counts("v0").await.unwrap();
+    assert_eq!((counts.frames, counts.pairs, counts.frame_pairs), (0, 0, 0));
+    let v = s.video("v0").await.unwrap();
+    assert_eq!(
+        (v.stale_commits, v.committed_epoch, v.state.as_str()),
+        (1, None, "leased")
+    );
+    s.commit(&new, &results(params(s).await, 4, "new")).await.unwrap();
+    assert_eq!(s.video("v0").await.unwrap().committed_epoch, Some(2));
+}
+
+async fn two_racing_commits_with_different_epochs_exactly_one_wins(t: &TestStore) {
+    let s = &t.store;
+    job_with_videos(s, 1).await;
+    let p = params(s).await;
+    for round in 0..5 {
+        let older = s.lease("v0", "worker-a").await.unwrap();
+        let newer = s.lease("v0", "worker-b").await.unwrap();
+        let (ra, rb) = (results(p, 6, &format!("a{round}")), results(p, 3, &format!("b{round}")));
+        let (sa, sb) = (s.clone(), s.clone());
+        let a = tokio::spawn(async move { sa.commit(&older, &ra).await });
+        let b = tokio::spawn(async move { sb.commit(&newer, &rb).await });
+        let (a, b) = (a.await.unwrap(), b.await.unwrap());
+        assert!(matches!(a, Err(StoreError::StaleEpoch { .. })), "{a:?}");
+        assert!(b.is_ok(), "{b:?}");
+        let counts = s.result_counts("v0").await.unwrap();
+        assert_eq!(
+            (counts.frames, counts.pairs),
+            (3, 4),
+            "only the newer lease's rows, once"
+        );
+    }
+    assert_eq!(s.video("v0").await.unwrap().stale_commits, 5);
+}
+
+async fn a_rerun_replaces_the_previous_results_without_duplicates(t: &TestStore) {
+    let s = &t.store;
+    job_with_videos(s, 1).await;
+    let p = params(s).await;
+    let first = s.lease("v0", "w").await.unwrap();
+    s.commit(&first, &results(p, 10, "first")).await.unwrap();
+    // The same lease committing twice (an at-least-once retry) is idempotent.
+    s.commit(&first, &results(p, 10, "first")).await.unwrap();
+    assert_eq!(s.result_counts("v0").await.unwrap().pairs, 18);
+    let second = s.lease("v0", "w").await.unwrap();
+    let receipt = s.commit(&second, &results(p, 4, "second")).await.unwrap();
+    assert_eq!(receipt.replaced_epoch, Some(1));
+    let counts = s.result_counts("v0").await.unwrap();
+    assert_eq!((counts.frames, counts.pairs, counts.frame_pairs), (4, 6, 3));
+}
+
+async fn a_commit_that_dies_half_way_leaves_the_previous_results(t: &TestStore) {
+    let s = &t.store;
+    job_with_videos(s, 1).await;
+    let p = params(s).await;
+    let first = s.lease("v0", "w").await.unwrap();
+    s.commit(&first, &results(p, 7, "kept")).await.unwrap();
+    let second = s.lease("v0", "w").await.unwrap();
+    let err = s
+        .commit_with_fault(&second, &results(p, 3, "lost"), Some(Fault::AfterPairs))
+        .await
+        .unwrap_err();
+    assert!(matches!(err, StoreError::Interrupted(_)), "{err}");
+    let counts = s.result_counts("v0").await.unwrap();
+    assert_eq!(
+        (counts.frames, counts.pairs, counts.frame_pairs),
+        (7, 12, 6),
+        "the first run's rows, intact"
+    );
+    assert_eq!(s.video("v0").await.unwrap().committed_epoch, Some(1));
+}
+
+async fn bad_rows_are_refused_with_clear_errors(t: &TestStore) {
+    let s = &t.store;
+    job_with_videos(s, 1).await;
+    let p = params(s).await;
+    let lease = s.lease("v0", "w").await.unwrap();
+    let good = results(p, 3, "x");
+
+    let mut nan = good.clone();
+    nan.pairs[1].translation_m = Some([0.0, f64::NAN, 1.0]);
+    let e = s.commit(&lease, &nan).await.unwrap_err().to_string();
+    assert!(
+        e.contains("ty_m is NaN") && e.contains("v0") && e.contains("frames (0, 1) views (1, 1)"),
+        "{e}"
+    );
+
+    let mut skew = good.clone();
+    skew.frame_pairs[0].rotation = Quaternion {
+        w: 1.0,
+        x: 0.2,
+        y: 0.0,
+        z: 0.0,
+    };
+    let e = s.commit(&lease, &skew).await.unwrap_err().to_string();
+    assert!(e.contains("norm") && e.contains("frame pair (0, 1)"), "{e}");
+
+    let mut backwards = good.clone();
+    backwards.pairs[0].frame_a = 2;
+    let e = s.commit(&lease, &backwards).await.unwrap_err().to_string();
+    assert!(e.contains("must come before"), "{e}");
+
+    let mut dangling = good.clone();
+    dangling.frames.pop();
+    let e = s.commit(&lease, &dangling).await.unwrap_err().to_string();
+    assert!(e.contains("not among the video's frames"), "{e}");
+
+    let mut unscaled = good.clone();
+    unscaled.pairs[0].scale_source = ScaleSource::None;
+    let e = s.commit(&lease, &unscaled).await.unwrap_err().to_string();
+    assert!(e.contains("translation present but scale source none"), "{e}");
+
+    let unknown = Lease {
+        video_id: "no-such-video".into(),
+        epoch: 1,
+    };
+    let e = s.commit(&unknown, &good).await.unwrap_err();
+    assert!(
+        matches!(e, StoreError::UnknownVideo(ref v) if v == "no-such-video"),
+        "{e}"
+    );
+    assert!(matches!(
+        s.lease("no-such-video", "w").await,
+        Err(StoreError::UnknownVideo(_))
+    ));
+
+    // Nothing of the refused commits was written.
+    assert_eq!(s.result_counts("v0").await.unwrap().pairs, 0);
+    s.commit(&lease, &good).await.unwrap();
+}
+
+async fn the_schema_refuses_what_validation_would_not_see(t: &TestStore) {
+    // The CHECK constraints are the backstop for writes that bypass Huginn's validation.
+    let s = &t.store;
+    job_with_videos(s, 1).await;
+    let url_kind = s.backend_name();
+    let bad_frame = match url_kind {
+        "postgres" => {
+            "INSERT INTO frames (video_id, frame_index, time_s, width, height) VALUES ('v0', 0, 'NaN', 10, 10)"
+        }
+        _ => "INSERT INTO frames (video_id, frame_index, time_s, width, height) VALUES ('v0', 0, 9e999, 10, 10)",
+    };
+    let e = raw_execute(s, bad_frame).await;
+    assert!(e.is_err(), "a non-finite time must be refused by the schema");
+    let e = raw_execute(
+        s,
+        "INSERT INTO frames (video_id, frame_index, time_s, width, height) VALUES ('nope', 0, 1, 10, 10)",
+    )
+    .await;
+    assert!(e.is_err(), "a frame of an unknown video must be refused by the schema");
+}
+
+async fn raw_execute(s: &Store, sql: &'static str) -> Result<(), String> {
+    s.execute_raw_for_tests(sql).await.map_err(|e| e.to_string())
+}
+
+async fn submitting_twice_with_one_key_is_one_job_and_videos_keep_their_state(t: &TestStore) {
+    let s = &t.store;
+    let job = job_with_videos(s, 3).await;
+    let lease = s.lease("v1", "w").await.unwrap();
+    s.commit(&lease, &results(params(s).await, 2, "done")).await.unwrap();
+    let again = job_with_videos(s, 3).await;
+    assert_eq!(job, again);
+    assert_eq!(s.video("v1").await.unwrap().state, "done");
+    assert_eq!(
+        s.parameter_set(&json!({"tau": 4.0, "window": 20, "rate": 1.0}))
+            .await
+            .unwrap(),
+        params(s).await
+    );
+}
+
+async fn attempts_record_how_each_lease_ended(t: &TestStore) {
+    let s = &t.store;
+    job_with_videos(s, 1).await;
+    let first = s.lease("v0", "w1").await.unwrap();
+    s.finish_attempt(&first, Outcome::Failed, Some("decoder crashed"))
+        .await
+        .unwrap();
+    let v = s.video("v0").await.unwrap();
+    assert_eq!(
+        (v.state.as_str(), v.last_error.as_deref()),
+        ("failed", Some("decoder crashed"))
+    );
+    let second = s.lease("v0", "w2").await.unwrap();
+    // A late report from the first attempt changes nothing now.
+    s.finish_attempt(&first, Outcome::Completed, None).await.unwrap();
+    assert_eq!(s.video("v0").await.unwrap().state, "leased");
+    s.commit(&second, &results(params(s).await, 2, "ok")).await.unwrap();
+    let v = s.video("v0").await.unwrap();
+    assert_eq!((v.state.as_str(), v.attempts, v.last_error), ("done", 2, None));
+}
+
+async fn the_analyst_views_answer_in_the_papers_terms(t: &TestStore) {
+    let s = &t.store;
+    job_with_videos(s, 3).await;
+    let p = params(s).await;
+    for (video, frames) in [("v0", 5), ("v1", 4)] {
+        let lease = s.lease(video, "w").await.unwrap();
+        s.commit(&lease, &results(p, frames, "views")).await.unwrap();
+    }
+    let n = |sql| async move { s.numbers_for_tests(sql).await.unwrap() };
+    // kept_pairs: the 90° rotation about y, translations 0.5 + 0.1·frame_a metres.
+    let rotations = n("SELECT rotation_deg FROM kept_pairs ORDER BY video_id, frame_a, view_a").await;
+    assert_eq!(rotations.len(), 14);
+    assert!(
+        rotations.iter().all(|r| (r.unwrap() - 90.0).abs() < 1e-9),
+        "{rotations:?}"
+    );
+    let t = n("SELECT translation_m FROM kept_pairs WHERE video_id = 'v0' ORDER BY frame_a, view_a").await;
+    assert!((t[6].unwrap() - 0.8).abs() < 1e-12, "{t:?}");
+    // video_summary: pairs, long-range share (frame_a % 3 == 0 are propagation) and median.
+    let pairs = n("SELECT CAST(pairs AS DOUBLE PRECISION) FROM video_summary ORDER BY video_id").await;
+    assert_eq!(pairs, vec![Some(8.0), Some(6.0), Some(0.0)]);
+    let share = n("SELECT long_range_share FROM video_summary ORDER BY video_id").await;
+    assert!(
+        (share[0].unwrap() - 0.5).abs() < 1e-12 && (share[1].unwrap() - 1.0 / 3.0).abs() < 1e-12,
+        "{share:?}"
+    );
+    let median = n("SELECT median_translation_m FROM video_summary ORDER BY video_id").await;
+    // v0: 0.5, 0.5, 0.6, 0.6, 0.7, 0.7, 0.8, 0.8 → lower middle 0.6; v2 has no pairs.
+    assert!(
+        (median[0].unwrap() - 0.6).abs() < 1e-12 && median[2].is_none(),
+        "{median:?}"
+    );
+    // dataset_totals: two done videos, one per category, and the total row.
+    let videos = n("SELECT CAST(videos AS DOUBLE PRECISION) FROM dataset_totals ORDER BY is_total, category").await;
+    assert_eq!(videos, vec![Some(1.0), Some(1.0), Some(2.0)]);
+    let total_pairs = n("SELECT CAST(pairs AS DOUBLE PRECISION) FROM dataset_totals WHERE is_total").await;
+    assert_eq!(total_pairs, vec![Some(14.0)]);
+}
+
+macro_rules! suite {
+    ($backend:ident: $($case:ident),* $(,)?) => {
+        mod $backend {
+            $(
+                #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+                async fn $case() {
+                    let store = super::TestStore::$backend().await;
+                    super::$case(&store).await;
+                    store.finish().await;
+                }
+            )*
+        }
+    };
+}
+
+macro_rules! both_backends {
+    ($($case:ident),* $(,)?) => {
+        suite!(postgres: $($case),*);
+        suite!(sqlite: $($case),*);
+    };
+}
+
+both_backends!(
+    a_commit_stores_everything_and_marks_the_video_done,
+    a_stale_epoch_is_rejected_writes_nothing_and_is_counted,
+    two_racing_commits_with_different_epochs_exactly_one_wins,
+    a_rerun_replaces_the_previous_results_without_duplicates,
+    a_commit_that_dies_half_way_leaves_the_previous_results,
+    bad_rows_are_refused_with_clear_errors,
+    the_schema_refuses_what_validation_would_not_see,
+    submitting_twice_with_one_key_is_one_job_and_videos_keep_their_state,
+    attempts_record_how_each_lease_ended,
+    the_analyst_views_answer_in_the_papers_terms,
+);
