@@ -25,7 +25,8 @@ CREATE TABLE jobs (
 );
 
 CREATE TABLE videos (
-    id               TEXT PRIMARY KEY CHECK (length(id) BETWEEN 1 AND 512),
+    -- Byte-wise collation: ids are identifiers, and memcmp keeps the bulk path's key checks cheap.
+    id               TEXT COLLATE "C" PRIMARY KEY CHECK (length(id) BETWEEN 1 AND 512),
     job_id           BIGINT NOT NULL REFERENCES jobs (id),
     source_uri       TEXT NOT NULL CHECK (length(source_uri) > 0),
     -- What a manifest says (the 360-1M metadata columns); the rest of its row is in metadata.
@@ -56,7 +57,7 @@ CREATE INDEX videos_by_job ON videos (job_id);
 
 -- One row per lease: who held it, how it ended.
 CREATE TABLE attempts (
-    video_id    TEXT NOT NULL REFERENCES videos (id) ON DELETE CASCADE,
+    video_id    TEXT COLLATE "C" NOT NULL REFERENCES videos (id) ON DELETE CASCADE,
     epoch       BIGINT NOT NULL CHECK (epoch > 0),
     worker      TEXT NOT NULL,
     started_at  TIMESTAMPTZ NOT NULL DEFAULT now(),
@@ -68,7 +69,7 @@ CREATE TABLE attempts (
 );
 
 CREATE TABLE frames (
-    video_id     TEXT NOT NULL REFERENCES videos (id) ON DELETE CASCADE,
+    video_id     TEXT COLLATE "C" NOT NULL REFERENCES videos (id) ON DELETE CASCADE,
     frame_index  INTEGER NOT NULL CHECK (frame_index >= 0),
     time_s       finite_f64 NOT NULL CHECK (time_s >= 0),
     width        INTEGER NOT NULL CHECK (width > 0),
@@ -78,7 +79,7 @@ CREATE TABLE frames (
 
 -- Panorama-to-panorama poses: rotation and metric translation of frame b in frame a.
 CREATE TABLE frame_pairs (
-    video_id      TEXT NOT NULL,
+    video_id      TEXT COLLATE "C" NOT NULL,
     frame_a       INTEGER NOT NULL,
     frame_b       INTEGER NOT NULL,
     qw            finite_f64 NOT NULL,
@@ -104,47 +105,53 @@ CREATE TABLE frame_pairs (
 -- View pairs: two perspective views of two frames, their relative pose (view b in view a's
 -- camera frame, OpenCV convention x_b = R·x_a + t), confidence and how they were found.
 CREATE TABLE pairs (
-    video_id          TEXT NOT NULL,
+    video_id          TEXT COLLATE "C" NOT NULL,
     frame_a           INTEGER NOT NULL,
     frame_b           INTEGER NOT NULL,
     -- Which of the parameter set's initial views each side started from (natural key).
     view_a            SMALLINT NOT NULL CHECK (view_a >= 0),
     view_b            SMALLINT NOT NULL CHECK (view_b >= 0),
-    time_a_s          finite_f64 NOT NULL,
-    time_b_s          finite_f64 NOT NULL,
+    time_a_s          DOUBLE PRECISION NOT NULL,
+    time_b_s          DOUBLE PRECISION NOT NULL,
     -- The views as stored (refined if refined), and where refinement started.
-    yaw_a_deg         finite_f64 NOT NULL,
-    pitch_a_deg       finite_f64 NOT NULL,
-    yaw_b_deg         finite_f64 NOT NULL,
-    pitch_b_deg       finite_f64 NOT NULL,
-    initial_yaw_a_deg   finite_f64 NOT NULL,
-    initial_pitch_a_deg finite_f64 NOT NULL,
-    initial_yaw_b_deg   finite_f64 NOT NULL,
-    initial_pitch_b_deg finite_f64 NOT NULL,
-    fov_deg           finite_f64 NOT NULL CHECK (fov_deg > 0 AND fov_deg < 180),
+    yaw_a_deg         DOUBLE PRECISION NOT NULL,
+    pitch_a_deg       DOUBLE PRECISION NOT NULL,
+    yaw_b_deg         DOUBLE PRECISION NOT NULL,
+    pitch_b_deg       DOUBLE PRECISION NOT NULL,
+    initial_yaw_a_deg   DOUBLE PRECISION NOT NULL,
+    initial_pitch_a_deg DOUBLE PRECISION NOT NULL,
+    initial_yaw_b_deg   DOUBLE PRECISION NOT NULL,
+    initial_pitch_b_deg DOUBLE PRECISION NOT NULL,
+    fov_deg           DOUBLE PRECISION NOT NULL CHECK (fov_deg > 0 AND fov_deg < 180),
     size_px           INTEGER NOT NULL CHECK (size_px > 1),
-    mu                finite_f64 NOT NULL,
-    qw                finite_f64 NOT NULL,
-    qx                finite_f64 NOT NULL,
-    qy                finite_f64 NOT NULL,
-    qz                finite_f64 NOT NULL,
+    mu                DOUBLE PRECISION NOT NULL,
+    qw                DOUBLE PRECISION NOT NULL,
+    qx                DOUBLE PRECISION NOT NULL,
+    qy                DOUBLE PRECISION NOT NULL,
+    qz                DOUBLE PRECISION NOT NULL,
     -- Derived on write, so analysts (and SQLite, which lacks trigonometry) need no maths.
-    rotation_deg      finite_f64 NOT NULL CHECK (rotation_deg >= 0 AND rotation_deg <= 180),
-    tx_m              finite_f64,
-    ty_m              finite_f64,
-    tz_m              finite_f64,
-    translation_norm_m finite_f64 CHECK (translation_norm_m >= 0),
-    sigma             finite_f64 CHECK (sigma > 0),
+    rotation_deg      DOUBLE PRECISION NOT NULL CHECK (rotation_deg >= 0 AND rotation_deg <= 180),
+    tx_m              DOUBLE PRECISION,
+    ty_m              DOUBLE PRECISION,
+    tz_m              DOUBLE PRECISION,
+    translation_norm_m DOUBLE PRECISION CHECK (translation_norm_m >= 0),
+    sigma             DOUBLE PRECISION CHECK (sigma > 0),
     scale_source      TEXT NOT NULL CHECK (scale_source IN ('depth_model', 'camera_height', 'none')),
     found_by          TEXT NOT NULL CHECK (found_by IN ('window', 'propagation')),
     refined           BOOLEAN NOT NULL,
     model_name        TEXT NOT NULL,
     model_version     TEXT NOT NULL,
-    parameter_set_id  BIGINT NOT NULL REFERENCES parameter_sets (id),
+    -- Checked once per commit rather than by a per-row foreign key: a commit writes
+    -- tens of thousands of pairs and a row trigger each would dominate its cost.
+    parameter_set_id  BIGINT NOT NULL,
     lease_epoch       BIGINT NOT NULL,
     PRIMARY KEY (video_id, frame_a, frame_b, view_a, view_b),
-    FOREIGN KEY (video_id, frame_a) REFERENCES frames (video_id, frame_index) ON DELETE CASCADE,
-    FOREIGN KEY (video_id, frame_b) REFERENCES frames (video_id, frame_index) ON DELETE CASCADE,
+    -- No foreign keys to frames or videos: only the fenced commit writes pairs, always with
+    -- their video's frames in the same transaction, after checking every reference.
+    -- Every number finite, in one expression (cheaper than a domain check per column on
+    -- the bulk path): x·0 is 0 for finite x and NaN for NaN or ±Infinity, and NaN = 0 is
+    -- false. (A sum beyond 1e308 would be refused too; no pose comes near.)
+    CHECK ((time_a_s + time_b_s + yaw_a_deg + pitch_a_deg + yaw_b_deg + pitch_b_deg + initial_yaw_a_deg + initial_pitch_a_deg + initial_yaw_b_deg + initial_pitch_b_deg + fov_deg + mu + qw + qx + qy + qz + rotation_deg + coalesce(tx_m, 0) + coalesce(ty_m, 0) + coalesce(tz_m, 0) + coalesce(translation_norm_m, 0) + coalesce(sigma, 0)) * 0 = 0),
     CHECK (frame_a < frame_b),
     CHECK (time_a_s < time_b_s),
     CHECK (abs(qw * qw + qx * qx + qy * qy + qz * qz - 1) < 1e-6),

@@ -128,11 +128,11 @@ CREATE TABLE pairs (
     refined           INTEGER NOT NULL CHECK (refined IN (0, 1)),
     model_name        TEXT NOT NULL,
     model_version     TEXT NOT NULL,
-    parameter_set_id  INTEGER NOT NULL REFERENCES parameter_sets (id),
+    parameter_set_id  INTEGER NOT NULL,  -- checked once per commit (see the Postgres schema)
     lease_epoch       INTEGER NOT NULL,
     PRIMARY KEY (video_id, frame_a, frame_b, view_a, view_b),
-    FOREIGN KEY (video_id, frame_a) REFERENCES frames (video_id, frame_index) ON DELETE CASCADE,
-    FOREIGN KEY (video_id, frame_b) REFERENCES frames (video_id, frame_index) ON DELETE CASCADE,
+    -- No foreign keys to frames or videos: only the fenced commit writes pairs, always with
+    -- their video's frames in the same transaction, after checking every reference.
     CHECK (frame_a < frame_b),
     CHECK (time_a_s < time_b_s),
     CHECK (abs(qw * qw + qx * qx + qy * qy + qz * qz - 1) < 1e-6),

@@ -26,6 +26,12 @@ mod sqlite;
 
 pub use model::*;
 
+/// What the COPY benchmark needs to copy the very same rows into a bare table.
+#[doc(hidden)]
+pub mod bench_support {
+    pub use crate::postgres::{PAIR_COLUMNS, pair_row};
+}
+
 use std::time::Duration;
 
 #[derive(Debug, thiserror::Error)]

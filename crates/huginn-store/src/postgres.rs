@@ -165,6 +165,19 @@ pub(crate) async fn commit(
             current,
         });
     }
+    // Pairs carry no per-row foreign keys (see the schema): their references are checked
+    // here, once — frames by validation, the parameter set by this lookup.
+    let known: Option<(i64,)> = sqlx::query_as("SELECT id FROM parameter_sets WHERE id = $1")
+        .bind(results.parameter_set_id)
+        .fetch_optional(&mut *tx)
+        .await?;
+    if known.is_none() {
+        return Err(StoreError::InvalidRow {
+            video_id: lease.video_id.clone(),
+            row: "results".into(),
+            problem: format!("parameter set {} does not exist", results.parameter_set_id),
+        });
+    }
     // Children first (pairs and frame pairs reference frames).
     for delete in [
         "DELETE FROM pairs WHERE video_id = $1",
@@ -247,7 +260,7 @@ pub(crate) async fn commit(
     })
 }
 
-pub(crate) const PAIR_COLUMNS: &str = "video_id, frame_a, frame_b, view_a, view_b, time_a_s, time_b_s, \
+pub const PAIR_COLUMNS: &str = "video_id, frame_a, frame_b, view_a, view_b, time_a_s, time_b_s, \
     yaw_a_deg, pitch_a_deg, yaw_b_deg, pitch_b_deg, initial_yaw_a_deg, initial_pitch_a_deg, initial_yaw_b_deg, \
     initial_pitch_b_deg, fov_deg, size_px, mu, qw, qx, qy, qz, rotation_deg, tx_m, ty_m, tz_m, translation_norm_m, sigma, \
     scale_source, found_by, \

@@ -169,6 +169,19 @@ pub(crate) async fn commit(
         });
     }
     let v = &lease.video_id;
+    // Pairs carry no per-row foreign keys (see the schema): their references are checked
+    // here, once — frames by validation, the parameter set by this lookup.
+    let known: Option<(i64,)> = sqlx::query_as("SELECT id FROM parameter_sets WHERE id = ?")
+        .bind(results.parameter_set_id)
+        .fetch_optional(&mut *tx)
+        .await?;
+    if known.is_none() {
+        return Err(StoreError::InvalidRow {
+            video_id: lease.video_id.clone(),
+            row: "results".into(),
+            problem: format!("parameter set {} does not exist", results.parameter_set_id),
+        });
+    }
     // Children first (pairs and frame pairs reference frames).
     for delete in [
         "DELETE FROM pairs WHERE video_id = ?",

@@ -349,6 +349,11 @@ async fn bad_rows_are_refused_with_clear_errors(t: &TestStore) {
     let e = s.commit(&lease, &unscaled).await.unwrap_err().to_string();
     assert!(e.contains("translation present but scale source none"), "{e}");
 
+    let mut orphan = good.clone();
+    orphan.parameter_set_id = 9_999;
+    let e = s.commit(&lease, &orphan).await.unwrap_err().to_string();
+    assert!(e.contains("parameter set 9999 does not exist"), "{e}");
+
     let unknown = Lease {
         video_id: "no-such-video".into(),
         epoch: 1,
