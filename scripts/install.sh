@@ -8,7 +8,7 @@ packages=(
   libavcodec-dev libavformat-dev libavutil-dev libswscale-dev libavfilter-dev libavdevice-dev
   ffmpeg                                     # the command line, for benchmarks and test fixtures
   python3 python3-pip                        # the py360convert reference
-  postgresql redis-server                    # the cluster's stores (started by scripts/services.sh)
+  postgresql postgresql-client redis-server  # the stores (started by scripts/services.sh), psql for tests
 )
 
 # A package counts as present when dpkg has it, or when what it provides is already on the
@@ -18,6 +18,7 @@ provides() {
     python3) command -v python3 ;;
     python3-pip) python3 -m pip --version ;;
     postgresql) command -v pg_ctlcluster ;;
+    postgresql-client) command -v psql ;;
     redis-server) command -v redis-server ;;
     *) false ;;
   esac >/dev/null 2>&1

@@ -66,3 +66,37 @@ fn the_coordinator_refuses_an_open_address_without_the_insecure_flag() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("refusing to listen on 0.0.0.0"));
 }
+
+fn psql(database: &str, sql: &str) -> String {
+    let out = Command::new("psql")
+        .args(["-h", "127.0.0.1", "-U", "postgres", "-d", database, "-tAc", sql])
+        .output()
+        .expect("psql (postgresql-client)");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).trim().to_owned()
+}
+
+#[test]
+fn the_coordinator_migrates_the_database_at_start_up() {
+    let name = format!("huginn_coord_{}", std::process::id());
+    psql("postgres", &format!("DROP DATABASE IF EXISTS {name}"));
+    psql("postgres", &format!("CREATE DATABASE {name}"));
+    let mut cmd = Command::new(binary("huginn-coordinator"));
+    cmd.args(["--listen", "127.0.0.1:0"])
+        .env(
+            "HUGINN_DATABASE_URL",
+            format!("postgres://postgres@127.0.0.1:5432/{name}"),
+        )
+        .env("HUGINN_LOG", "warn");
+    let mut running = start(cmd);
+    assert!(running.first_line.contains("listening"), "{:?}", running.first_line);
+    let tables = psql(
+        &name,
+        "SELECT string_agg(table_name, ',' ORDER BY table_name) FROM information_schema.tables
+         WHERE table_schema = 'public' AND table_name IN ('jobs', 'videos', 'pairs', 'frame_pairs', 'attempts', 'frames')",
+    );
+    assert_eq!(tables, "attempts,frame_pairs,frames,jobs,pairs,videos");
+    running.terminate(Duration::from_secs(10));
+    drop(running);
+    psql("postgres", &format!("DROP DATABASE {name} WITH (FORCE)"));
+}

@@ -30,6 +30,36 @@ pub enum Command {
     Views(ViewsArgs),
     /// Print what Huginn reads from a video: codec, size, rate, duration, projection.
     Probe(ProbeArgs),
+    /// Create or upgrade the database schema (Postgres or SQLite).
+    Migrate(MigrateArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct MigrateArgs {
+    /// postgres://… or sqlite:PATH.
+    #[arg(long, env = "HUGINN_DATABASE_URL", default_value = DEFAULT_DB)]
+    pub db: String,
+}
+
+/// The embedded default for one machine: a SQLite file in the working folder.
+pub const DEFAULT_DB: &str = "sqlite:huginn.db";
+
+/// Runs an async store operation from the synchronous command line.
+fn block_on<F: std::future::Future>(future: F) -> anyhow::Result<F::Output> {
+    Ok(tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?
+        .block_on(future))
+}
+
+fn migrate(args: &MigrateArgs) -> anyhow::Result<()> {
+    block_on(async {
+        let store = huginn_store::Store::connect(&args.db).await?;
+        store.migrate().await?;
+        println!("{}: schema is up to date ({})", args.db, store.backend_name());
+        anyhow::Ok(())
+    })?
+    .with_context(|| format!("migrating {}", args.db))
 }
 
 #[derive(Debug, Args)]
@@ -118,6 +148,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Synth(args) => synth(&args),
         Command::Views(args) => views(&args),
         Command::Probe(args) => probe(&args),
+        Command::Migrate(args) => migrate(&args),
     }
 }
 

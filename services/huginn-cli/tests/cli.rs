@@ -157,3 +157,21 @@ fn demo_runs_end_to_end() {
     assert!(stdout.contains("2 frames, 8 views"), "{stdout}");
     assert_eq!(std::fs::read_dir(out_dir.join("views")).unwrap().count(), 8);
 }
+
+#[test]
+fn migrate_creates_the_sqlite_schema_and_is_idempotent() {
+    let dir = tempfile::tempdir().unwrap();
+    let url = format!("sqlite:{}", dir.path().join("mine.db").display());
+    for _ in 0..2 {
+        let out = huginn(&["migrate", "--db", &url]);
+        assert!(out.status.success(), "{}", text(&out));
+        assert!(text(&out).contains("schema is up to date (sqlite)"), "{}", text(&out));
+    }
+    let out = huginn(&["migrate", "--db", "mysql://nope"]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out).contains("\"mysql://nope\" is not supported"),
+        "{}",
+        text(&out)
+    );
+}

@@ -1,6 +1,7 @@
 //! The coordinator service.
 //!
-//! Today it serves the standard `grpc.health.v1` health service, so that load balancers,
+//! Today it migrates the database schema at start-up (when `--database-url` is given) and
+//! serves the standard `grpc.health.v1` health service, so that load balancers,
 //! Kubernetes probes and workers can see it, and shuts down in order on SIGTERM: it reports
 //! NOT_SERVING first, then stops accepting connections. The job and work APIs, Redis leases
 //! and Postgres recovery are built on this skeleton.
@@ -15,6 +16,9 @@ pub struct Config {
     /// Address to listen on for gRPC.
     #[arg(long, env = "HUGINN_LISTEN", default_value = "127.0.0.1:50051")]
     pub listen: SocketAddr,
+    /// The system of record; its schema is migrated at start-up.
+    #[arg(long, env = "HUGINN_DATABASE_URL")]
+    pub database_url: Option<String>,
     /// Allow listening on a non-loopback address with no authentication (development only).
     #[arg(long, env = "HUGINN_ALLOW_INSECURE")]
     pub allow_insecure: bool,
@@ -36,6 +40,14 @@ impl Config {
 
 /// Runs the coordinator until `shutdown` resolves.
 pub async fn run(config: Config, shutdown: impl Future<Output = ()> + Send + 'static) -> anyhow::Result<()> {
+    if let Some(url) = &config.database_url {
+        // Migrations first: a coordinator never serves against an old schema.
+        let store = huginn_store::Store::connect(url)
+            .await
+            .map_err(|e| anyhow::anyhow!("cannot connect to the database: {e}"))?;
+        store.migrate().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        tracing::info!(backend = store.backend_name(), "database schema up to date");
+    }
     let listener = tokio::net::TcpListener::bind(config.listen)
         .await
         .map_err(|e| anyhow::anyhow!("cannot listen on {}: {e}", config.listen))?;
