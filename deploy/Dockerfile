@@ -1,6 +1,6 @@
 # One image with all three binaries: huginn, huginn-coordinator, huginn-worker.
 # Build from the repository root: docker build -f deploy/Dockerfile -t huginn .
-FROM rust:1.85-bookworm AS build
+FROM rust:1.94-bookworm AS build
 RUN apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
       pkg-config clang libclang-dev \
       libavcodec-dev libavformat-dev libavutil-dev libswscale-dev libavfilter-dev libavdevice-dev \

@@ -44,11 +44,11 @@ if ! python3 -c "import py360convert, PIL, numpy" 2>/dev/null; then
 fi
 
 if ! command -v cargo >/dev/null; then
-  echo "install.sh: no Rust toolchain found. Install Rust 1.85 or newer with rustup (https://rustup.rs)." >&2
+  echo "install.sh: no Rust toolchain found. Install Rust 1.94 or newer with rustup (https://rustup.rs)." >&2
   exit 1
 fi
 version=$(cargo --version | awk '{print $2}')
-if [ "$(printf '%s\n1.85.0\n' "$version" | sort -V | head -n1)" != "1.85.0" ]; then
-  echo "install.sh: cargo $version is too old; Huginn needs Rust 1.85 or newer (rustup update)." >&2
+if [ "$(printf '%s\n1.94.0\n' "$version" | sort -V | head -n1)" != "1.94.0" ]; then
+  echo "install.sh: cargo $version is too old; Huginn needs Rust 1.94 or newer (rustup update)." >&2
   exit 1
 fi

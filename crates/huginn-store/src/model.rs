@@ -38,6 +38,8 @@ impl Quaternion {
 pub enum ScaleSource {
     DepthModel,
     CameraHeight,
+    /// Synthetic ground truth (the demo's and evaluation's oracle), never a model's estimate.
+    Truth,
     /// No scale could be fitted: the translation is unknown and stored as NULL.
     None,
 }
@@ -47,6 +49,7 @@ impl ScaleSource {
         match self {
             ScaleSource::DepthModel => "depth_model",
             ScaleSource::CameraHeight => "camera_height",
+            ScaleSource::Truth => "truth",
             ScaleSource::None => "none",
         }
     }

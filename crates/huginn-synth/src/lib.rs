@@ -8,6 +8,7 @@
 //! stored scene.
 
 pub mod kinds;
+pub mod oracle;
 pub mod path;
 pub mod render;
 pub mod scene;

@@ -124,3 +124,43 @@ fn true_depth_matches_the_geometry() {
         "looking away from the only wall sees sky"
     );
 }
+
+#[test]
+fn true_overlap_separates_facing_views_from_opposite_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = SynthConfig {
+        kind: SceneKind::Street,
+        seed: 4,
+        seconds: 2.0,
+        fps: 5,
+        width: 256,
+        ..SynthConfig::default()
+    };
+    let truth = huginn_synth::synthesize(&config, dir.path(), |_, _| {}).unwrap();
+    let (a, b) = (&truth.frames[0], &truth.frames[5]); // 1 s apart, about 1.3 m
+    let forward = ViewSpec::square(0.0, 0.0, 90.0, 256);
+    let back = ViewSpec::square(180.0, 0.0, 90.0, 256);
+    let same = huginn_synth::oracle::true_pair(&truth, a, &forward, a, &forward);
+    assert!(
+        same.overlap > 0.6,
+        "a view overlaps itself wherever it sees a surface: {}",
+        same.overlap
+    );
+    let ahead = huginn_synth::oracle::true_pair(&truth, a, &forward, b, &forward);
+    assert!(
+        ahead.overlap > 0.3,
+        "walking on, the view ahead still overlaps: {}",
+        ahead.overlap
+    );
+    assert!(
+        (ahead.translation_m.norm() - 1.3).abs() < 0.3,
+        "{}",
+        ahead.translation_m
+    );
+    let opposite = huginn_synth::oracle::true_pair(&truth, a, &forward, b, &back);
+    assert!(
+        opposite.overlap < 0.02,
+        "opposite headings share nothing: {}",
+        opposite.overlap
+    );
+}

@@ -156,6 +156,26 @@ fn demo_runs_end_to_end() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("2 frames, 8 views"), "{stdout}");
     assert_eq!(std::fs::read_dir(out_dir.join("views")).unwrap().count(), 8);
+    // The results are in the SQLite store, and a second run replaces them (no duplicates).
+    assert!(
+        stdout.contains("2 frames, ") && stdout.contains("view pairs"),
+        "{stdout}"
+    );
+    let first: Vec<&str> = stdout.lines().filter(|l| l.contains("view pairs with")).collect();
+    let again = huginn(&[
+        "demo",
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--seconds",
+        "2",
+        "--scene",
+        "street",
+    ]);
+    let again_out = String::from_utf8_lossy(&again.stdout);
+    assert!(again.status.success(), "{}", text(&again));
+    let second: Vec<&str> = again_out.lines().filter(|l| l.contains("view pairs with")).collect();
+    assert_eq!(first, second);
+    assert!(out_dir.join("huginn.db").exists());
 }
 
 #[test]
