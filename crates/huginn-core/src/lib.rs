@@ -8,11 +8,14 @@
 //!   between them, view specifications and their pinhole intrinsics.
 //! * [`equirect`]: the mapping between directions and equirectangular pixel coordinates.
 //! * [`projection`]: cutting perspective views out of an equirectangular panorama.
+//! * [`quaternion`]: the `{w, x, y, z}` rotation record files and tables store.
 
 pub mod camera;
 pub mod equirect;
 pub mod projection;
+pub mod quaternion;
 
 pub use camera::{Intrinsics, ViewSpec, ViewSpecError};
 pub use equirect::{direction_to_pixel, pixel_to_direction};
 pub use projection::{ProjectionError, ProjectionMap, project, render_view, source_coordinates};
+pub use quaternion::Quaternion;

@@ -110,6 +110,40 @@ pub struct VideoRecord {
     pub pair_count: Option<i32>,
 }
 
+/// The columns both backends select for a [`VideoRecord`], in this order.
+pub(crate) const VIDEO_COLUMNS: &str =
+    "id, job_id, state, attempts, last_error, current_epoch, committed_epoch, stale_commits, frame_count, pair_count";
+
+pub(crate) type VideoRow = (
+    String,
+    i64,
+    String,
+    i32,
+    Option<String>,
+    i64,
+    Option<i64>,
+    i32,
+    Option<i32>,
+    Option<i32>,
+);
+
+impl From<VideoRow> for VideoRecord {
+    fn from(r: VideoRow) -> Self {
+        VideoRecord {
+            id: r.0,
+            job_id: r.1,
+            state: r.2,
+            attempts: r.3,
+            last_error: r.4,
+            current_epoch: r.5,
+            committed_epoch: r.6,
+            stale_commits: r.7,
+            frame_count: r.8,
+            pair_count: r.9,
+        }
+    }
+}
+
 /// Row counts of one video's results.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ResultCounts {

@@ -5,32 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-/// A unit quaternion `w + xi + yj + zk`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Quaternion {
-    pub w: f64,
-    pub x: f64,
-    pub y: f64,
-    pub z: f64,
-}
-
-impl Quaternion {
-    pub const IDENTITY: Quaternion = Quaternion {
-        w: 1.0,
-        x: 0.0,
-        y: 0.0,
-        z: 0.0,
-    };
-
-    pub fn norm(&self) -> f64 {
-        (self.w * self.w + self.x * self.x + self.y * self.y + self.z * self.z).sqrt()
-    }
-
-    /// The rotation's angle in degrees, 0 to 180.
-    pub fn angle_deg(&self) -> f64 {
-        (2.0 * self.w.abs().min(1.0).acos()).to_degrees()
-    }
-}
+pub use huginn_core::Quaternion;
 
 /// How a pose's translation got its metres.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -395,38 +395,13 @@ async fn copy(
 }
 
 pub(crate) async fn video(pool: &PgPool, video_id: &str) -> Result<VideoRecord, StoreError> {
-    type Row = (
-        String,
-        i64,
-        String,
-        i32,
-        Option<String>,
-        i64,
-        Option<i64>,
-        i32,
-        Option<i32>,
-        Option<i32>,
-    );
-    let row: Option<Row> = sqlx::query_as(
-        "SELECT id, job_id, state, attempts, last_error, current_epoch, committed_epoch, stale_commits, frame_count, pair_count
-         FROM videos WHERE id = $1",
-    )
-    .bind(video_id)
-    .fetch_optional(pool)
-    .await?;
-    let r = row.ok_or_else(|| StoreError::UnknownVideo(video_id.to_owned()))?;
-    Ok(VideoRecord {
-        id: r.0,
-        job_id: r.1,
-        state: r.2,
-        attempts: r.3,
-        last_error: r.4,
-        current_epoch: r.5,
-        committed_epoch: r.6,
-        stale_commits: r.7,
-        frame_count: r.8,
-        pair_count: r.9,
-    })
+    let sql = format!("SELECT {} FROM videos WHERE id = $1", crate::VIDEO_COLUMNS);
+    let row: Option<crate::VideoRow> = sqlx::query_as(sqlx::AssertSqlSafe(sql))
+        .bind(video_id)
+        .fetch_optional(pool)
+        .await?;
+    row.map(VideoRecord::from)
+        .ok_or_else(|| StoreError::UnknownVideo(video_id.to_owned()))
 }
 
 pub(crate) async fn result_counts(pool: &PgPool, video_id: &str) -> Result<ResultCounts, StoreError> {

@@ -22,9 +22,9 @@ use crate::path::{CameraPath, CameraPose};
 use crate::render;
 use crate::scene::Scene;
 use crate::{SynthConfig, SynthError};
-use huginn_core::ViewSpec;
+use huginn_core::{Quaternion, ViewSpec};
 use image::RgbImage;
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -33,14 +33,6 @@ pub const FORMAT: &str = "huginn-synth/1";
 pub const CONVENTIONS: &str = "world: east-north-up metres, floor at z=0; panorama frame: x right, y down, \
 z forward (equirect centre column); world_from_pano rotates panorama vectors into the world; \
 heading is clockwise from north, +pitch up, +roll clockwise seen from behind; depth is z along a view's optical axis";
-
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Quaternion {
-    pub w: f64,
-    pub x: f64,
-    pub y: f64,
-    pub z: f64,
-}
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FrameTruth {
@@ -55,7 +47,6 @@ pub struct FrameTruth {
 
 impl FrameTruth {
     pub fn new(index: u64, time_s: f64, pose: &CameraPose) -> Self {
-        let q = UnitQuaternion::from_rotation_matrix(&pose.world_from_pano());
         Self {
             index,
             time_s,
@@ -63,12 +54,7 @@ impl FrameTruth {
             heading_deg: pose.heading_deg,
             pitch_deg: pose.pitch_deg,
             roll_deg: pose.roll_deg,
-            world_from_pano: Quaternion {
-                w: q.w,
-                x: q.i,
-                y: q.j,
-                z: q.k,
-            },
+            world_from_pano: Quaternion::from_rotation(&pose.world_from_pano()),
         }
     }
 

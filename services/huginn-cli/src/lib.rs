@@ -373,16 +373,6 @@ mod demo_oracle {
     pub const WINDOW: usize = 20;
 }
 
-fn quaternion(r: &nalgebra::Rotation3<f64>) -> huginn_store::Quaternion {
-    let q = nalgebra::UnitQuaternion::from_rotation_matrix(r);
-    huginn_store::Quaternion {
-        w: q.w,
-        x: q.i,
-        y: q.j,
-        z: q.k,
-    }
-}
-
 /// Commits the sampled frames and every windowed view pair whose true overlap and baseline
 /// pass the oracle's thresholds, through the same fenced commit the cluster uses.
 async fn store_truth_pairs(
@@ -476,7 +466,7 @@ async fn store_truth_pairs(
                         fov_deg: spec_a.fov_deg,
                         size_px: spec_a.width,
                         mu: tp.overlap,
-                        rotation: quaternion(&tp.rotation),
+                        rotation: Quaternion::from_rotation(&tp.rotation),
                         translation_m: Some(tp.translation_m.into()),
                         sigma: None,
                         scale_source: ScaleSource::Truth,
@@ -494,7 +484,7 @@ async fn store_truth_pairs(
                 frame_pairs.push(FramePairRow {
                     frame_a: *fa,
                     frame_b: *fb,
-                    rotation: quaternion(&r),
+                    rotation: Quaternion::from_rotation(&r),
                     translation_m: Some(t.into()),
                     sigma: None,
                     scale_source: ScaleSource::Truth,
