@@ -152,6 +152,8 @@ fn wrapped_offset(col: i64, row: i64, w: i64, h: i64) -> u32 {
     ((row * w + col.rem_euclid(w)) * 3) as u32
 }
 
+const ROWS_PER_TASK: usize = 16;
+
 /// The four bilinear weights of a fractional position; they sum to ONE².
 #[inline(always)]
 fn weights(fx: u16, fy: u16) -> [u32; 4] {
@@ -172,7 +174,7 @@ fn blend(src: &[u8], offsets: [usize; 4], fx: u16, fy: u16) -> [u8; 3] {
     })
 }
 
-/// One output row from its taps (all interior: right and below neighbours exist).
+/// Output pixels from their taps (all interior: right and below neighbours exist).
 #[cfg(not(target_arch = "x86_64"))]
 fn render_row(src: &[u8], stride: usize, row: &mut [u8], taps: &[Tap]) {
     for (px, tap) in row.chunks_exact_mut(3).zip(taps) {
@@ -231,9 +233,12 @@ pub fn render_view(pano: &RgbImage, map: &ProjectionMap) -> RgbImage {
     let stride = map.pano_width as usize * 3;
     let (w, h) = (map.spec.width, map.spec.height);
     let mut out = vec![0u8; w as usize * h as usize * 3];
-    out.par_chunks_mut(w as usize * 3)
-        .zip(map.taps.par_chunks(w as usize))
-        .for_each(|(row, taps)| render_row(src, stride, row, taps));
+    // Bands of rows per task: a single row is under a microsecond of work, about what
+    // handing it to another thread costs.
+    let band = ROWS_PER_TASK * w as usize;
+    out.par_chunks_mut(band * 3)
+        .zip(map.taps.par_chunks(band))
+        .for_each(|(rows, taps)| render_row(src, stride, rows, taps));
     for e in &map.edges {
         let o = e.offsets.map(|o| o as usize);
         let at = e.pixel as usize * 3;
