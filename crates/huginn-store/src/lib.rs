@@ -20,6 +20,7 @@
 //! The same schema exists for Postgres (the cluster) and SQLite (`huginn mine` on one
 //! machine); [`Store`] is the one interface over both.
 
+mod common;
 pub mod model;
 mod postgres;
 mod sqlite;

@@ -6,6 +6,8 @@ use crate::postgres::metadata_text;
 use crate::{CommitReceipt, Fault, Lease, ResultCounts, StoreError, VideoRecord};
 use sqlx::SqlitePool;
 
+crate::common::dialect_neutral_queries!(SqlitePool);
+
 pub(crate) async fn parameter_set(pool: &SqlitePool, digest: &str, canonical: &str) -> Result<i64, StoreError> {
     sqlx::query("INSERT INTO parameter_sets (digest, parameters) VALUES (?, ?) ON CONFLICT (digest) DO NOTHING")
         .bind(digest)
@@ -14,26 +16,6 @@ pub(crate) async fn parameter_set(pool: &SqlitePool, digest: &str, canonical: &s
         .await?;
     let (id,): (i64,) = sqlx::query_as("SELECT id FROM parameter_sets WHERE digest = ?")
         .bind(digest)
-        .fetch_one(pool)
-        .await?;
-    Ok(id)
-}
-
-pub(crate) async fn create_job(pool: &SqlitePool, job: &NewJob) -> Result<i64, StoreError> {
-    let inserted: Option<(i64,)> = sqlx::query_as(
-        "INSERT INTO jobs (idempotency_key, parameter_set_id, priority) VALUES (?, ?, ?)
-         ON CONFLICT (idempotency_key) DO NOTHING RETURNING id",
-    )
-    .bind(&job.idempotency_key)
-    .bind(job.parameter_set_id)
-    .bind(job.priority)
-    .fetch_optional(pool)
-    .await?;
-    if let Some((id,)) = inserted {
-        return Ok(id);
-    }
-    let (id,): (i64,) = sqlx::query_as("SELECT id FROM jobs WHERE idempotency_key = ?")
-        .bind(&job.idempotency_key)
         .fetch_one(pool)
         .await?;
     Ok(id)
@@ -71,75 +53,6 @@ pub(crate) async fn add_videos(pool: &SqlitePool, job_id: i64, videos: &[NewVide
     .await?;
     tx.commit().await?;
     Ok(added)
-}
-
-pub(crate) async fn lease(pool: &SqlitePool, video_id: &str, worker: &str) -> Result<Lease, StoreError> {
-    let mut tx = pool.begin().await?;
-    let row: Option<(i64,)> = sqlx::query_as(
-        "UPDATE videos SET current_epoch = current_epoch + 1, attempts = attempts + 1, state = 'leased',
-                updated_at = CURRENT_TIMESTAMP WHERE id = ? RETURNING current_epoch",
-    )
-    .bind(video_id)
-    .fetch_optional(&mut *tx)
-    .await?;
-    let (epoch,) = row.ok_or_else(|| StoreError::UnknownVideo(video_id.to_owned()))?;
-    sqlx::query(
-        "UPDATE attempts SET outcome = 'lost', ended_at = CURRENT_TIMESTAMP WHERE video_id = ? AND outcome = 'running'",
-    )
-    .bind(video_id)
-    .execute(&mut *tx)
-    .await?;
-    sqlx::query("INSERT INTO attempts (video_id, epoch, worker) VALUES (?, ?, ?)")
-        .bind(video_id)
-        .bind(epoch)
-        .bind(worker)
-        .execute(&mut *tx)
-        .await?;
-    tx.commit().await?;
-    Ok(Lease {
-        video_id: video_id.to_owned(),
-        epoch,
-    })
-}
-
-pub(crate) async fn finish_attempt(
-    pool: &SqlitePool,
-    lease: &Lease,
-    outcome: &str,
-    error: Option<&str>,
-) -> Result<(), StoreError> {
-    let mut tx = pool.begin().await?;
-    sqlx::query(
-        "UPDATE attempts SET outcome = ?3, error = ?4, ended_at = CURRENT_TIMESTAMP
-         WHERE video_id = ?1 AND epoch = ?2 AND outcome = 'running'",
-    )
-    .bind(&lease.video_id)
-    .bind(lease.epoch)
-    .bind(outcome)
-    .bind(error)
-    .execute(&mut *tx)
-    .await?;
-    sqlx::query(
-        "UPDATE videos SET last_error = coalesce(?3, last_error), updated_at = CURRENT_TIMESTAMP,
-                state = CASE ?4 WHEN 'failed' THEN 'failed' WHEN 'completed' THEN state ELSE 'queued' END
-         WHERE id = ?1 AND current_epoch = ?2",
-    )
-    .bind(&lease.video_id)
-    .bind(lease.epoch)
-    .bind(error)
-    .bind(outcome)
-    .execute(&mut *tx)
-    .await?;
-    tx.commit().await?;
-    Ok(())
-}
-
-pub(crate) async fn count_stale(pool: &SqlitePool, video_id: &str) -> Result<(), StoreError> {
-    sqlx::query("UPDATE videos SET stale_commits = stale_commits + 1 WHERE id = ?")
-        .bind(video_id)
-        .execute(pool)
-        .await?;
-    Ok(())
 }
 
 pub(crate) async fn commit(
@@ -297,31 +210,5 @@ pub(crate) async fn commit(
         pairs: results.pairs.len() as u64,
         frame_pairs: results.frame_pairs.len() as u64,
         replaced_epoch: previous,
-    })
-}
-
-pub(crate) async fn video(pool: &SqlitePool, video_id: &str) -> Result<VideoRecord, StoreError> {
-    let sql = format!("SELECT {} FROM videos WHERE id = ?", crate::VIDEO_COLUMNS);
-    let row: Option<crate::VideoRow> = sqlx::query_as(sqlx::AssertSqlSafe(sql))
-        .bind(video_id)
-        .fetch_optional(pool)
-        .await?;
-    row.map(VideoRecord::from)
-        .ok_or_else(|| StoreError::UnknownVideo(video_id.to_owned()))
-}
-
-pub(crate) async fn result_counts(pool: &SqlitePool, video_id: &str) -> Result<ResultCounts, StoreError> {
-    let (frames, pairs, frame_pairs): (i64, i64, i64) = sqlx::query_as(
-        "SELECT (SELECT count(*) FROM frames WHERE video_id = ?1),
-                (SELECT count(*) FROM pairs WHERE video_id = ?1),
-                (SELECT count(*) FROM frame_pairs WHERE video_id = ?1)",
-    )
-    .bind(video_id)
-    .fetch_one(pool)
-    .await?;
-    Ok(ResultCounts {
-        frames,
-        pairs,
-        frame_pairs,
     })
 }
