@@ -345,7 +345,7 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
     println!("4. storing the frames and the ground-truth view pairs (the truth oracle) in {db}");
     let video_id = format!("demo-{}-seed{}", config.kind.name(), config.seed);
     let stored = block_on(store_truth_pairs(
-        &db, &video_id, &video, &info, &truth, &specs, &sampled,
+        &db, &video_id, &info, &truth, &specs, args.rate, &sampled,
     ))??;
     println!(
         "   {} frames, {} view pairs with ≥ {:.0}% true overlap and ≥ {} m apart, {} frame pairs",
@@ -378,10 +378,10 @@ mod demo_oracle {
 async fn store_truth_pairs(
     db: &str,
     video_id: &str,
-    video: &Path,
     info: &huginn_media::VideoInfo,
     truth: &Truth,
     specs: &[ViewSpec],
+    rate: f64,
     sampled: &[(u32, f64, huginn_synth::FrameTruth)],
 ) -> anyhow::Result<huginn_store::CommitReceipt> {
     use demo_oracle::*;
@@ -389,7 +389,7 @@ async fn store_truth_pairs(
     let store = Store::connect(db).await.with_context(|| format!("opening {db}"))?;
     store.migrate().await?;
     let parameters = serde_json::json!({
-        "sampling_rate": sampled.len() as f64 / info.duration_s.unwrap_or(1.0),
+        "sampling_rate": rate,
         "views": specs.iter().map(|s| serde_json::json!({"yaw": s.yaw_deg, "pitch": s.pitch_deg})).collect::<Vec<_>>(),
         "fov_deg": specs[0].fov_deg,
         "size_px": specs[0].width,
@@ -411,7 +411,7 @@ async fn store_truth_pairs(
             job,
             &[NewVideo {
                 id: video_id.to_owned(),
-                source_uri: format!("file://{}", std::fs::canonicalize(video)?.display()),
+                source_uri: format!("file://{}", std::fs::canonicalize(&info.path)?.display()),
                 title: Some(format!(
                     "synthetic {} scene, seed {}",
                     truth.config.kind.name(),
