@@ -4,7 +4,54 @@
 //! queries.
 
 macro_rules! dialect_neutral_queries {
-    ($pool:ty) => {
+    ($pool:ty, $conn:ty) => {
+        /// The fence of a commit, inside its transaction: `lock` takes the video row's write
+        /// lock, then the epoch must still be the current one and the parameter set must
+        /// exist; the previous run's rows are cleared. Returns the epoch they came from.
+        async fn fence_and_clear(
+            conn: &mut $conn,
+            lease: &Lease,
+            results: &VideoResults,
+            lock: &'static str,
+        ) -> Result<Option<i64>, StoreError> {
+            sqlx::query(lock).bind(&lease.video_id).execute(&mut *conn).await?;
+            let locked: Option<(i64, Option<i64>)> =
+                sqlx::query_as("SELECT current_epoch, committed_epoch FROM videos WHERE id = $1")
+                    .bind(&lease.video_id)
+                    .fetch_optional(&mut *conn)
+                    .await?;
+            let (current, previous) = locked.ok_or_else(|| StoreError::UnknownVideo(lease.video_id.clone()))?;
+            if current != lease.epoch {
+                return Err(StoreError::StaleEpoch {
+                    video_id: lease.video_id.clone(),
+                    epoch: lease.epoch,
+                    current,
+                });
+            }
+            // Pairs carry no per-row foreign keys (see the schema): their references are
+            // checked here, once — frames by validation, the parameter set by this lookup.
+            let known: Option<(i64,)> = sqlx::query_as("SELECT id FROM parameter_sets WHERE id = $1")
+                .bind(results.parameter_set_id)
+                .fetch_optional(&mut *conn)
+                .await?;
+            if known.is_none() {
+                return Err(StoreError::InvalidRow {
+                    video_id: lease.video_id.clone(),
+                    row: "results".into(),
+                    problem: format!("parameter set {} does not exist", results.parameter_set_id),
+                });
+            }
+            // Children first (pairs and frame pairs reference frames).
+            for delete in [
+                "DELETE FROM pairs WHERE video_id = $1",
+                "DELETE FROM frame_pairs WHERE video_id = $1",
+                "DELETE FROM frames WHERE video_id = $1",
+            ] {
+                sqlx::query(delete).bind(&lease.video_id).execute(&mut *conn).await?;
+            }
+            Ok(previous)
+        }
+
         pub(crate) async fn create_job(pool: &$pool, job: &NewJob) -> Result<i64, StoreError> {
             let inserted: Option<(i64,)> = sqlx::query_as(
                 "INSERT INTO jobs (idempotency_key, parameter_set_id, priority) VALUES ($1, $2, $3)

@@ -6,7 +6,7 @@ use crate::{CommitReceipt, Fault, Lease, ResultCounts, StoreError, VideoRecord};
 use sqlx::PgPool;
 use std::fmt::Write;
 
-crate::common::dialect_neutral_queries!(PgPool);
+crate::common::dialect_neutral_queries!(PgPool, sqlx::PgConnection);
 
 pub(crate) async fn parameter_set(pool: &PgPool, digest: &str, canonical: &str) -> Result<i64, StoreError> {
     sqlx::query(
@@ -67,40 +67,13 @@ pub(crate) async fn commit(
 ) -> Result<CommitReceipt, StoreError> {
     let mut tx = pool.begin().await?;
     // The row lock orders concurrent commits of one video; the epoch check is the fence.
-    let locked: Option<(i64, Option<i64>)> =
-        sqlx::query_as("SELECT current_epoch, committed_epoch FROM videos WHERE id = $1 FOR UPDATE")
-            .bind(&lease.video_id)
-            .fetch_optional(&mut *tx)
-            .await?;
-    let (current, previous) = locked.ok_or_else(|| StoreError::UnknownVideo(lease.video_id.clone()))?;
-    if current != lease.epoch {
-        return Err(StoreError::StaleEpoch {
-            video_id: lease.video_id.clone(),
-            epoch: lease.epoch,
-            current,
-        });
-    }
-    // Pairs carry no per-row foreign keys (see the schema): their references are checked
-    // here, once — frames by validation, the parameter set by this lookup.
-    let known: Option<(i64,)> = sqlx::query_as("SELECT id FROM parameter_sets WHERE id = $1")
-        .bind(results.parameter_set_id)
-        .fetch_optional(&mut *tx)
-        .await?;
-    if known.is_none() {
-        return Err(StoreError::InvalidRow {
-            video_id: lease.video_id.clone(),
-            row: "results".into(),
-            problem: format!("parameter set {} does not exist", results.parameter_set_id),
-        });
-    }
-    // Children first (pairs and frame pairs reference frames).
-    for delete in [
-        "DELETE FROM pairs WHERE video_id = $1",
-        "DELETE FROM frame_pairs WHERE video_id = $1",
-        "DELETE FROM frames WHERE video_id = $1",
-    ] {
-        sqlx::query(delete).bind(&lease.video_id).execute(&mut *tx).await?;
-    }
+    let previous = fence_and_clear(
+        &mut tx,
+        lease,
+        results,
+        "SELECT id FROM videos WHERE id = $1 FOR UPDATE",
+    )
+    .await?;
     let v = &lease.video_id;
     let frames = copy(
         &mut tx,

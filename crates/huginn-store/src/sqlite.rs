@@ -6,7 +6,7 @@ use crate::postgres::metadata_text;
 use crate::{CommitReceipt, Fault, Lease, ResultCounts, StoreError, VideoRecord};
 use sqlx::SqlitePool;
 
-crate::common::dialect_neutral_queries!(SqlitePool);
+crate::common::dialect_neutral_queries!(SqlitePool, sqlx::SqliteConnection);
 
 pub(crate) async fn parameter_set(pool: &SqlitePool, digest: &str, canonical: &str) -> Result<i64, StoreError> {
     sqlx::query("INSERT INTO parameter_sets (digest, parameters) VALUES (?, ?) ON CONFLICT (digest) DO NOTHING")
@@ -64,45 +64,14 @@ pub(crate) async fn commit(
     let mut tx = pool.begin().await?;
     // A write first takes SQLite's write lock, so concurrent commits queue here (busy
     // timeout) instead of both reading the epoch and then deadlocking on the upgrade.
-    sqlx::query("UPDATE videos SET updated_at = updated_at WHERE id = ?")
-        .bind(&lease.video_id)
-        .execute(&mut *tx)
-        .await?;
-    let locked: Option<(i64, Option<i64>)> =
-        sqlx::query_as("SELECT current_epoch, committed_epoch FROM videos WHERE id = ?")
-            .bind(&lease.video_id)
-            .fetch_optional(&mut *tx)
-            .await?;
-    let (current, previous) = locked.ok_or_else(|| StoreError::UnknownVideo(lease.video_id.clone()))?;
-    if current != lease.epoch {
-        return Err(StoreError::StaleEpoch {
-            video_id: lease.video_id.clone(),
-            epoch: lease.epoch,
-            current,
-        });
-    }
+    let previous = fence_and_clear(
+        &mut tx,
+        lease,
+        results,
+        "UPDATE videos SET updated_at = updated_at WHERE id = $1",
+    )
+    .await?;
     let v = &lease.video_id;
-    // Pairs carry no per-row foreign keys (see the schema): their references are checked
-    // here, once — frames by validation, the parameter set by this lookup.
-    let known: Option<(i64,)> = sqlx::query_as("SELECT id FROM parameter_sets WHERE id = ?")
-        .bind(results.parameter_set_id)
-        .fetch_optional(&mut *tx)
-        .await?;
-    if known.is_none() {
-        return Err(StoreError::InvalidRow {
-            video_id: lease.video_id.clone(),
-            row: "results".into(),
-            problem: format!("parameter set {} does not exist", results.parameter_set_id),
-        });
-    }
-    // Children first (pairs and frame pairs reference frames).
-    for delete in [
-        "DELETE FROM pairs WHERE video_id = ?",
-        "DELETE FROM frame_pairs WHERE video_id = ?",
-        "DELETE FROM frames WHERE video_id = ?",
-    ] {
-        sqlx::query(delete).bind(&lease.video_id).execute(&mut *tx).await?;
-    }
     for f in &results.frames {
         sqlx::query("INSERT INTO frames (video_id, frame_index, time_s, width, height) VALUES (?, ?, ?, ?, ?)")
             .bind(v)
