@@ -4,7 +4,8 @@
 set -euo pipefail
 
 packages=(
-  pkg-config clang libclang-dev              # bindgen, for ffmpeg-sys
+  pkg-config clang libclang-dev              # bindgen, for ffmpeg-sys and opencv
+  libopencv-dev                              # SIFT, essential matrices and PnP (huginn-pair)
   libavcodec-dev libavformat-dev libavutil-dev libswscale-dev libavfilter-dev libavdevice-dev
   ffmpeg                                     # the command line, for benchmarks and test fixtures
   python3 python3-pip                        # the py360convert reference

@@ -9,11 +9,13 @@
 //! * [`equirect`]: the mapping between directions and equirectangular pixel coordinates.
 //! * [`projection`]: cutting perspective views out of an equirectangular panorama.
 //! * [`quaternion`]: the `{w, x, y, z}` rotation record files and tables store.
+//! * [`scale`]: metric scale for an up-to-scale pose (weighted median, camera-height prior).
 
 pub mod camera;
 pub mod equirect;
 pub mod projection;
 pub mod quaternion;
+pub mod scale;
 
 pub use camera::{Intrinsics, ViewSpec, ViewSpecError};
 pub use equirect::{direction_to_pixel, pixel_to_direction};

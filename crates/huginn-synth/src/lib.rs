@@ -110,36 +110,22 @@ pub fn plan(config: &SynthConfig) -> (scene::Scene, path::CameraPath) {
     })
 }
 
-/// Renders and encodes `out_dir/video.mp4` and writes `out_dir/truth.json`. `progress` is
-/// called after each frame with (frames done, frames in all).
-pub fn synthesize(
-    config: &SynthConfig,
-    out_dir: impl AsRef<Path>,
-    mut progress: impl FnMut(u64, u64),
-) -> Result<Truth, SynthError> {
+/// The truth of a synthetic video without rendering or writing anything: scene, walk and every
+/// frame's pose. Views of it can be rendered directly ([`Truth::render_view`]), which is how
+/// the estimator tests get exact views without a video round trip.
+pub fn describe(config: &SynthConfig) -> Result<Truth, SynthError> {
     config.validate()?;
-    let out_dir = out_dir.as_ref();
-    std::fs::create_dir_all(out_dir).map_err(|source| SynthError::Io {
-        path: out_dir.to_owned(),
-        source,
-    })?;
     let (scene, camera_path) = plan(config);
     let trajectory = path::Trajectory::new(&camera_path);
     let (width, height) = (config.width, config.width / 2);
-    let video_path = out_dir.join("video.mp4");
-    let mut writer = VideoWriter::create(&video_path, EncodeSettings::equirectangular(width, height, config.fps))?;
     let total = config.frame_count();
-    let mut frames = Vec::with_capacity(total as usize);
-    for index in 0..total {
-        let time_s = index as f64 / config.fps as f64;
-        let pose = trajectory.pose_at(time_s);
-        let pano = render::render_panorama(&scene, &pose, time_s, width, height);
-        writer.push(&pano)?;
-        frames.push(FrameTruth::new(index, time_s, &pose));
-        progress(index + 1, total);
-    }
-    writer.finish()?;
-    let truth = Truth {
+    let frames = (0..total)
+        .map(|index| {
+            let time_s = index as f64 / config.fps as f64;
+            FrameTruth::new(index, time_s, &trajectory.pose_at(time_s))
+        })
+        .collect();
+    Ok(Truth {
         format: truth::FORMAT.into(),
         conventions: truth::CONVENTIONS.into(),
         video: truth::VideoEntry {
@@ -154,7 +140,33 @@ pub fn synthesize(
         scene,
         path: camera_path,
         frames,
-    };
+    })
+}
+
+/// Renders and encodes `out_dir/video.mp4` and writes `out_dir/truth.json`. `progress` is
+/// called after each frame with (frames done, frames in all).
+pub fn synthesize(
+    config: &SynthConfig,
+    out_dir: impl AsRef<Path>,
+    mut progress: impl FnMut(u64, u64),
+) -> Result<Truth, SynthError> {
+    config.validate()?;
+    let out_dir = out_dir.as_ref();
+    std::fs::create_dir_all(out_dir).map_err(|source| SynthError::Io {
+        path: out_dir.to_owned(),
+        source,
+    })?;
+    let truth = describe(config)?;
+    let (width, height) = (truth.video.width, truth.video.height);
+    let video_path = out_dir.join(&truth.video.file);
+    let mut writer = VideoWriter::create(&video_path, EncodeSettings::equirectangular(width, height, config.fps))?;
+    let total = truth.video.frame_count;
+    for frame in &truth.frames {
+        let pano = render::render_panorama(&truth.scene, &frame.pose(), frame.time_s, width, height);
+        writer.push(&pano)?;
+        progress(frame.index + 1, total);
+    }
+    writer.finish()?;
     truth.save(out_dir.join("truth.json"))?;
     Ok(truth)
 }

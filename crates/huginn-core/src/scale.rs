@@ -1,0 +1,371 @@
+//! Metric scale for an up-to-scale pair pose (PIPELINE.md, stage 5).
+//!
+//! A pair model's translation and depths share one unknown unit. Two ways to turn it into
+//! metres:
+//!
+//! * **Depth model.** Given metric depth `D` at the pixels where the pair model has depth `z`
+//!   with confidence `C`, `σ = argmin Σ |C·(σ·z − D)|`. Since `|C·(σz − D)| = C·|z|·|σ − D/z|`,
+//!   the exact minimiser is the weighted median of `D/z` with weights `C·|z|` (L1 resists the
+//!   outliers that both models produce at depth edges and in the sky).
+//! * **Camera height.** A level 360° camera's "down" is gravity, so the floor is the plane
+//!   below the camera whose normal is (near) vertical. Fit it among the depth samples below the
+//!   horizon and set `σ = known height ÷ fitted height`.
+
+use crate::camera::Intrinsics;
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// One depth measurement of a pair model in its first view.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DepthSample {
+    /// Pixel centre in the first view (column, row).
+    pub u: f64,
+    pub v: f64,
+    /// z-depth in the first camera's frame, in the pose's (unknown) unit.
+    pub depth: f64,
+    /// The model's confidence in this sample; only relative values matter.
+    pub confidence: f64,
+}
+
+/// Where a metric scale came from. Stored with every pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ScaleSource {
+    /// Fitted to a metric depth model's output.
+    DepthModel,
+    /// Fitted to the floor under a camera of known height.
+    CameraHeight,
+}
+
+/// A fitted scale: multiply the pose's translation and depths by `sigma` to get metres.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ScaleFit {
+    pub sigma: f64,
+    pub source: ScaleSource,
+    /// How many samples supported the fit (pixels with metric depth, or floor inliers).
+    pub support: usize,
+}
+
+/// The minimiser of `Σ wᵢ·|x − vᵢ|` over `x`, for `(vᵢ, wᵢ)` pairs with positive weights
+/// (non-finite values and non-positive weights are ignored). Where a whole interval minimises
+/// (the weight splits exactly in half), its lower end is returned. `None` when nothing is left.
+pub fn weighted_median(values_and_weights: &[(f64, f64)]) -> Option<f64> {
+    let mut kept: Vec<(f64, f64)> = values_and_weights
+        .iter()
+        .copied()
+        .filter(|(v, w)| v.is_finite() && w.is_finite() && *w > 0.0)
+        .collect();
+    if kept.is_empty() {
+        return None;
+    }
+    kept.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let total: f64 = kept.iter().map(|(_, w)| w).sum();
+    let mut below = 0.0;
+    for (value, weight) in &kept {
+        below += weight;
+        // The objective's slope at x is (weight below x) − (weight above x): it turns
+        // non-negative at the first value where the running weight reaches half.
+        if below >= total / 2.0 {
+            return Some(*value);
+        }
+    }
+    kept.last().map(|(v, _)| *v)
+}
+
+/// `σ = argmin Σ |C·(σ·z − D)|` over the samples where `metric_depth` (metres at a first-view
+/// pixel) has a positive finite value. `None` when no sample has one.
+pub fn fit_scale_to_depth(samples: &[DepthSample], metric_depth: impl Fn(f64, f64) -> Option<f64>) -> Option<ScaleFit> {
+    let ratios: Vec<(f64, f64)> = samples
+        .iter()
+        .filter(|s| s.depth.is_finite() && s.depth.abs() > 0.0)
+        .filter_map(|s| {
+            let d = metric_depth(s.u, s.v).filter(|d| d.is_finite() && *d > 0.0)?;
+            Some((d / s.depth, s.confidence * s.depth.abs()))
+        })
+        .collect();
+    let sigma = weighted_median(&ratios)?;
+    (sigma > 0.0).then_some(ScaleFit {
+        sigma,
+        source: ScaleSource::DepthModel,
+        support: ratios.len(),
+    })
+}
+
+/// Settings of the floor fit behind [`fit_scale_to_camera_height`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FloorFit {
+    /// Known height of the camera above the floor, metres.
+    pub camera_height_m: f64,
+    /// Largest angle between the fitted floor's normal and gravity.
+    pub max_tilt_deg: f64,
+    /// Only samples at least this far below the horizon are floor candidates.
+    pub min_depression_deg: f64,
+    /// A sample lies on a plane when its distance to it is under this share of its range
+    /// (depth noise grows with range).
+    pub inlier_fraction: f64,
+    /// Fewest floor inliers for a fit.
+    pub min_inliers: usize,
+}
+
+impl Default for FloorFit {
+    fn default() -> Self {
+        Self {
+            camera_height_m: 1.6,
+            max_tilt_deg: 12.0,
+            min_depression_deg: 8.0,
+            inlier_fraction: 0.04,
+            min_inliers: 8,
+        }
+    }
+}
+
+/// The camera-height prior: find the floor among the samples (placed in a level frame by
+/// `level_from_camera`, whose +y is gravity, e.g. a view's `pano_from_camera` for a level
+/// panorama), and return `σ = camera height ÷ fitted height`. `None` when no plane with
+/// enough support lies below the camera.
+pub fn fit_scale_to_camera_height(
+    samples: &[DepthSample],
+    intrinsics: &Intrinsics,
+    level_from_camera: &Rotation3<f64>,
+    settings: &FloorFit,
+) -> Option<ScaleFit> {
+    let min_sin = settings.min_depression_deg.to_radians().sin();
+    let candidates: Vec<(Vector3<f64>, f64)> = samples
+        .iter()
+        .filter(|s| s.depth.is_finite() && s.depth > 0.0 && s.confidence > 0.0)
+        .map(|s| (level_from_camera * (intrinsics.ray(s.u, s.v) * s.depth), s.confidence))
+        .filter(|(p, _)| p.y > min_sin * p.norm())
+        .collect();
+    if candidates.len() < settings.min_inliers.max(3) {
+        return None;
+    }
+    let (normal, height, inliers) = ransac_floor(&candidates, settings)?;
+    let (_, height, inliers) = refine_plane(&candidates, normal, height, settings).unwrap_or((normal, height, inliers));
+    if inliers < settings.min_inliers || height <= 0.0 {
+        return None;
+    }
+    Some(ScaleFit {
+        sigma: settings.camera_height_m / height,
+        source: ScaleSource::CameraHeight,
+        support: inliers,
+    })
+}
+
+/// Plane `n·p = h` with `|n| = 1`, `n` within the tilt limit of +y (down) and `h > 0`.
+fn plane_through(a: &Vector3<f64>, b: &Vector3<f64>, c: &Vector3<f64>, cos_tilt: f64) -> Option<(Vector3<f64>, f64)> {
+    let n = (b - a).cross(&(c - a));
+    let len = n.norm();
+    if len < 1e-12 {
+        return None;
+    }
+    let mut n = n / len;
+    if n.y < 0.0 {
+        n = -n;
+    }
+    let h = n.dot(a);
+    (n.y >= cos_tilt && h > 0.0).then_some((n, h))
+}
+
+fn support(points: &[(Vector3<f64>, f64)], n: &Vector3<f64>, h: f64, fraction: f64) -> (f64, usize) {
+    points
+        .iter()
+        .filter(|(p, _)| (n.dot(p) - h).abs() <= fraction * p.norm())
+        .fold((0.0, 0), |(w, k), (_, c)| (w + c, k + 1))
+}
+
+/// Deterministic RANSAC (a fixed-seed generator: the same samples give the same floor).
+/// Among near-vertical planes the one with the most confidence-weighted support wins; the
+/// floor is the largest horizontal surface under a walking camera.
+fn ransac_floor(points: &[(Vector3<f64>, f64)], s: &FloorFit) -> Option<(Vector3<f64>, f64, usize)> {
+    let cos_tilt = s.max_tilt_deg.to_radians().cos();
+    let mut state: u64 = 0x9E37_79B9_7F4A_7C15;
+    let mut next = |n: usize| {
+        // SplitMix64.
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) % n as u64) as usize
+    };
+    let mut best: Option<(f64, Vector3<f64>, f64, usize)> = None;
+    // Horizontal planes through single points first: cheap and exact for a level camera.
+    let up = Vector3::y();
+    let mut hypotheses: Vec<(Vector3<f64>, f64)> = points.iter().map(|(p, _)| (up, p.y)).collect();
+    for _ in 0..300 {
+        let (i, j, k) = (next(points.len()), next(points.len()), next(points.len()));
+        if i == j || j == k || i == k {
+            continue;
+        }
+        if let Some(plane) = plane_through(&points[i].0, &points[j].0, &points[k].0, cos_tilt) {
+            hypotheses.push(plane);
+        }
+    }
+    for (n, h) in hypotheses {
+        let (weight, count) = support(points, &n, h, s.inlier_fraction);
+        let better = match best {
+            None => true,
+            Some((w, _, bh, _)) => weight > w || (weight == w && h > bh),
+        };
+        if better {
+            best = Some((weight, n, h, count));
+        }
+    }
+    best.map(|(_, n, h, count)| (n, h, count))
+}
+
+/// Weighted least-squares plane through the inliers of `(n, h)`, kept only if it still
+/// satisfies the tilt limit.
+fn refine_plane(
+    points: &[(Vector3<f64>, f64)],
+    n: Vector3<f64>,
+    h: f64,
+    s: &FloorFit,
+) -> Option<(Vector3<f64>, f64, usize)> {
+    let inliers: Vec<&(Vector3<f64>, f64)> = points
+        .iter()
+        .filter(|(p, _)| (n.dot(p) - h).abs() <= s.inlier_fraction * p.norm())
+        .collect();
+    if inliers.len() < 3 {
+        return None;
+    }
+    let total: f64 = inliers.iter().map(|(_, w)| w).sum();
+    let centroid = inliers.iter().map(|(p, w)| p * *w).sum::<Vector3<f64>>() / total;
+    let mut scatter = Matrix3::zeros();
+    for (p, w) in &inliers {
+        let d = p - centroid;
+        scatter += d * d.transpose() * *w;
+    }
+    let eigen = scatter.symmetric_eigen();
+    let smallest = eigen.eigenvalues.imin();
+    let mut normal: Vector3<f64> = eigen.eigenvectors.column(smallest).into_owned();
+    if normal.y < 0.0 {
+        normal = -normal;
+    }
+    let height = normal.dot(&centroid);
+    (normal.y >= s.max_tilt_deg.to_radians().cos() && height > 0.0).then_some((normal, height, inliers.len()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::ViewSpec;
+    use proptest::prelude::*;
+
+    fn objective(pairs: &[(f64, f64)], x: f64) -> f64 {
+        pairs.iter().map(|(v, w)| w * (x - v).abs()).sum()
+    }
+
+    proptest! {
+        /// The weighted median minimises the weighted L1 objective: brute force over every
+        /// value (the minimum of a piecewise-linear convex function lies on a breakpoint).
+        #[test]
+        fn weighted_median_is_the_l1_minimiser(pairs in prop::collection::vec((-100.0f64..100.0, 0.01f64..10.0), 1..40)) {
+            let m = weighted_median(&pairs).unwrap();
+            let best = pairs.iter().map(|(v, _)| objective(&pairs, *v)).fold(f64::INFINITY, f64::min);
+            prop_assert!(objective(&pairs, m) <= best + 1e-9 * (1.0 + best.abs()));
+        }
+
+        /// Scaling every sample's depth by k scales σ by 1/k: the fit has no preferred unit.
+        #[test]
+        fn depth_scale_is_unit_free(k in 0.01f64..100.0, sigma in 0.1f64..10.0) {
+            let samples: Vec<DepthSample> = (0..50)
+                .map(|i| DepthSample { u: i as f64, v: 0.0, depth: (1.0 + i as f64 * 0.1) * k, confidence: 1.0 + (i % 3) as f64 })
+                .collect();
+            let fit = fit_scale_to_depth(&samples, |u, _| Some(sigma * (1.0 + u * 0.1))).unwrap();
+            prop_assert!((fit.sigma * k - sigma).abs() < 1e-9 * sigma);
+        }
+    }
+
+    #[test]
+    fn weighted_median_ignores_bad_entries_and_handles_ties() {
+        assert_eq!(weighted_median(&[]), None);
+        assert_eq!(weighted_median(&[(1.0, 0.0), (f64::NAN, 1.0)]), None);
+        assert_eq!(weighted_median(&[(3.0, 1.0), (1.0, 1.0)]), Some(1.0));
+        assert_eq!(weighted_median(&[(1.0, 1.0), (2.0, 5.0), (9.0, 1.0)]), Some(2.0));
+    }
+
+    #[test]
+    fn depth_fit_resists_outliers() {
+        let mut samples: Vec<DepthSample> = (0..100)
+            .map(|i| DepthSample {
+                u: i as f64,
+                v: 0.0,
+                depth: 1.0 + i as f64 * 0.05,
+                confidence: 1.0,
+            })
+            .collect();
+        samples[3].confidence = 1.0;
+        let fit = fit_scale_to_depth(&samples, |u, _| {
+            let z = 1.0 + u * 0.05;
+            Some(if (u as usize).is_multiple_of(10) { 80.0 } else { 2.5 * z })
+        })
+        .unwrap();
+        assert!((fit.sigma - 2.5).abs() < 1e-9, "{fit:?}");
+        assert_eq!(fit.support, 100);
+        assert!(fit_scale_to_depth(&samples, |_, _| None).is_none());
+    }
+
+    /// Samples of a floor `height` below a camera looking along `spec`, plus a wall in front,
+    /// all in a unit where the camera height is `height`.
+    fn floor_and_wall(spec: &ViewSpec, height: f64) -> Vec<DepthSample> {
+        let k = spec.intrinsics();
+        let level_from_camera = spec.pano_from_camera();
+        let mut samples = Vec::new();
+        for row in (0..spec.height).step_by(16) {
+            for col in (0..spec.width).step_by(16) {
+                let ray = level_from_camera * k.ray(col as f64, row as f64);
+                // Floor at y = height, wall at z = 4·height (level frame).
+                let t_floor = if ray.y > 0.0 { height / ray.y } else { f64::INFINITY };
+                let t_wall = if ray.z > 0.0 {
+                    4.0 * height / ray.z
+                } else {
+                    f64::INFINITY
+                };
+                let t = t_floor.min(t_wall);
+                if t.is_finite() {
+                    let depth = t; // ray has z = 1 in the camera frame
+                    samples.push(DepthSample {
+                        u: col as f64,
+                        v: row as f64,
+                        depth,
+                        confidence: 1.0,
+                    });
+                }
+            }
+        }
+        samples
+    }
+
+    #[test]
+    fn camera_height_prior_recovers_the_scale() {
+        for (yaw, pitch) in [(0.0, 0.0), (90.0, -20.0), (200.0, 10.0)] {
+            let spec = ViewSpec::square(yaw, pitch, 90.0, 256);
+            // The pose's unit is 0.4 m: a 1.6 m camera sits at height 4 in it.
+            let samples = floor_and_wall(&spec, 4.0);
+            let fit = fit_scale_to_camera_height(
+                &samples,
+                &spec.intrinsics(),
+                &spec.pano_from_camera(),
+                &FloorFit::default(),
+            )
+            .unwrap();
+            assert!((fit.sigma - 0.4).abs() < 0.002, "yaw {yaw} pitch {pitch}: {fit:?}");
+            assert_eq!(fit.source, ScaleSource::CameraHeight);
+        }
+    }
+
+    #[test]
+    fn camera_height_prior_needs_a_floor() {
+        let spec = ViewSpec::square(0.0, 40.0, 60.0, 256); // looking up: no floor in view
+        let samples = floor_and_wall(&spec, 4.0);
+        assert!(
+            fit_scale_to_camera_height(
+                &samples,
+                &spec.intrinsics(),
+                &spec.pano_from_camera(),
+                &FloorFit::default()
+            )
+            .is_none()
+        );
+    }
+}

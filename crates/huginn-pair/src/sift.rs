@@ -1,0 +1,454 @@
+//! The estimator that needs no weights: SIFT keypoints, mutual ratio-test matching, a
+//! MAGSAC++ essential matrix with cheirality, and a homography that catches pure rotations.
+//!
+//! Why OpenCV: its SIFT and USAC solvers were the only ones measured on this kind of pair that
+//! got every street pair right (REFERENCES.md: ORB/BRIEF descriptors are too weak, kornia-rs'
+//! two-view estimator failed, rust-cv does not build on stable Rust).
+//!
+//! * μ is the number of matches the chosen model explains (essential inliers that pass the
+//!   cheirality check, or homography inliers for a rotation); τ is calibrated on the synthetic
+//!   scenes (`tests/estimators.rs`).
+//! * A pure rotation (no baseline) is told apart from a translation by fitting a rotation to
+//!   the matches directly (the homography of a rotation is `K·R·K⁻¹`): when that rotation
+//!   explains the matches to within the keypoint noise, there is no parallax to measure a
+//!   translation direction from, and the pose says so (`translation: None`).
+//! * Depth samples are the triangulated inliers, in units of the baseline (`|t| = 1`),
+//!   weighted by their triangulation angle (a point seen under a small angle has a poorly
+//!   known depth).
+
+use crate::cv;
+use crate::model::{PairError, PairEstimate, PairModel, RelativePose, View, ViewCache};
+use huginn_core::Intrinsics;
+use huginn_core::scale::DepthSample;
+use nalgebra::{Rotation3, Vector3};
+use opencv::calib3d;
+use opencv::core::{self, Mat, Vector};
+use opencv::features2d::{self, BFMatcher, SIFT};
+use opencv::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+/// The estimator's settings; the defaults are what the tests calibrate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SiftSettings {
+    /// Most keypoints kept per view (the strongest).
+    pub features: i32,
+    /// Lowe's ratio: best match distance under this share of the second best.
+    pub ratio: f32,
+    /// Essential-matrix inlier threshold, pixels.
+    pub essential_threshold_px: f64,
+    /// Homography inlier threshold, pixels.
+    pub homography_threshold_px: f64,
+    /// A rotation that explains the matches to within this median residual (pixels) means
+    /// no measurable baseline.
+    pub rotation_residual_px: f64,
+    /// τ: fewest explained matches for the views to count as overlapping.
+    pub threshold: f64,
+    /// Views whose keypoints are kept for reuse.
+    pub cached_views: usize,
+}
+
+impl Default for SiftSettings {
+    fn default() -> Self {
+        Self {
+            features: 2000,
+            ratio: 0.85,
+            essential_threshold_px: 1.0,
+            homography_threshold_px: 1.5,
+            rotation_residual_px: 0.5,
+            threshold: 20.0,
+            cached_views: 256,
+        }
+    }
+}
+
+/// Keypoints (pixel centres) and their 128-float descriptors, row by row.
+#[derive(Debug)]
+struct Features {
+    points: Vec<(f64, f64)>,
+    descriptors: Vec<f32>,
+}
+
+pub struct SiftEstimator {
+    settings: SiftSettings,
+    cache: ViewCache<Features>,
+}
+
+/// Fewest mutual matches worth fitting a model to.
+const MIN_MATCHES: usize = 12;
+
+impl SiftEstimator {
+    pub fn new(settings: SiftSettings) -> Result<Self, PairError> {
+        if settings.features < 50 || !(0.5..=1.0).contains(&settings.ratio) || settings.threshold <= 0.0 {
+            return Err(PairError::BadInput(format!(
+                "SIFT settings: features must be ≥ 50 (got {}), ratio in 0.5..=1 (got {}), threshold > 0 (got {})",
+                settings.features, settings.ratio, settings.threshold
+            )));
+        }
+        Ok(Self {
+            cache: ViewCache::new(settings.cached_views),
+            settings,
+        })
+    }
+
+    pub fn settings(&self) -> &SiftSettings {
+        &self.settings
+    }
+
+    fn features(&mut self, view: &View) -> Result<Arc<Features>, PairError> {
+        if let Some(f) = self.cache.get(&view.key) {
+            return Ok(f);
+        }
+        let f = Arc::new(detect(view, self.settings.features)?);
+        self.cache.insert(view.key, f.clone());
+        Ok(f)
+    }
+
+    fn pair(&self, a: &View, fa: &Features, b: &View, fb: &Features) -> Result<PairEstimate, PairError> {
+        let s = &self.settings;
+        let mut evidence = BTreeMap::new();
+        evidence.insert("keypoints_a", fa.points.len() as f64);
+        evidence.insert("keypoints_b", fb.points.len() as f64);
+        let matches = mutual_matches(fa, fb, s.ratio)?;
+        evidence.insert("matches", matches.len() as f64);
+        let mut estimate = PairEstimate {
+            pose: None,
+            confidence: 0.0,
+            threshold: s.threshold,
+            depth_samples: Vec::new(),
+            evidence,
+        };
+        if matches.len() < MIN_MATCHES {
+            return Ok(estimate);
+        }
+        let (ka, kb) = (a.spec.intrinsics(), b.spec.intrinsics());
+        let focal = (ka.fx + kb.fx) / 2.0;
+        let rays_a: Vec<Vector3<f64>> = matches
+            .iter()
+            .map(|(i, _)| ka.ray(fa.points[*i].0, fa.points[*i].1))
+            .collect();
+        let rays_b: Vec<Vector3<f64>> = matches
+            .iter()
+            .map(|(_, j)| kb.ray(fb.points[*j].0, fb.points[*j].1))
+            .collect();
+        // OpenCV's USAC solvers are tuned for pixel coordinates (their neighbourhood grids and
+        // thresholds are in pixels), so both fits run on pixels with the real camera matrices.
+        let pixels_a = cv::points2(matches.iter().map(|(i, _)| fa.points[*i]));
+        let pixels_b = cv::points2(matches.iter().map(|(_, j)| fb.points[*j]));
+        let cameras = (cv::camera_matrix(&ka)?, cv::camera_matrix(&kb)?);
+
+        let rotation_fit = fit_rotation(
+            &pixels_a,
+            &pixels_b,
+            (&ka, &kb),
+            &rays_a,
+            &rays_b,
+            s.homography_threshold_px,
+        )?;
+        let translation_fit = fit_translation(
+            &pixels_a,
+            &pixels_b,
+            &rays_a,
+            &rays_b,
+            &cameras,
+            ka == kb,
+            s.essential_threshold_px,
+        )?;
+        let est = &mut estimate.evidence;
+        if let Some(r) = &rotation_fit {
+            est.insert("homography_inliers", r.inliers as f64);
+            est.insert("rotation_residual_px", r.residual_rad * focal);
+        }
+        if let Some(t) = &translation_fit {
+            est.insert("essential_inliers", t.inliers.iter().filter(|k| **k).count() as f64);
+            est.insert("parallax_deg", t.parallax_deg);
+        }
+
+        let rotation_explains = rotation_fit
+            .as_ref()
+            .is_some_and(|r| r.residual_rad * focal <= s.rotation_residual_px);
+        match (rotation_fit, translation_fit) {
+            (Some(r), _) if rotation_explains => {
+                estimate.confidence = r.inliers as f64;
+                estimate.pose = Some(RelativePose {
+                    rotation: r.rotation,
+                    translation: None,
+                });
+            }
+            (_, Some(t)) => {
+                let count = t.inliers.iter().filter(|k| **k).count();
+                estimate.confidence = count as f64;
+                estimate.depth_samples = depth_samples(&matches, fa, &t);
+                estimate.pose = Some(RelativePose {
+                    rotation: t.rotation,
+                    translation: Some(t.translation),
+                });
+            }
+            (Some(r), None) => {
+                // No essential matrix, yet a homography: a plane seen from two places, or a
+                // rotation with more noise than expected. The rotation is the best we have.
+                estimate.confidence = r.inliers as f64;
+                estimate.pose = Some(RelativePose {
+                    rotation: r.rotation,
+                    translation: None,
+                });
+            }
+            (None, None) => {}
+        }
+        Ok(estimate)
+    }
+}
+
+impl PairModel for SiftEstimator {
+    fn name(&self) -> String {
+        let s = &self.settings;
+        format!(
+            "sift-magsac(features={},ratio={},essential_px={},homography_px={},rotation_px={})",
+            s.features, s.ratio, s.essential_threshold_px, s.homography_threshold_px, s.rotation_residual_px
+        )
+    }
+
+    fn threshold(&self) -> f64 {
+        self.settings.threshold
+    }
+
+    fn estimate_batch(&mut self, pairs: &[(&View, &View)]) -> Result<Vec<PairEstimate>, PairError> {
+        pairs
+            .iter()
+            .map(|(a, b)| {
+                let (fa, fb) = (self.features(a)?, self.features(b)?);
+                self.pair(a, &fa, b, &fb)
+            })
+            .collect()
+    }
+
+    fn clear_cache(&mut self) {
+        self.cache.clear();
+    }
+}
+
+fn detect(view: &View, features: i32) -> Result<Features, PairError> {
+    let grey = cv::grey(&view.image);
+    let image = Mat::new_rows_cols_with_data(view.image.height() as i32, view.image.width() as i32, &grey)?;
+    let mut sift = SIFT::create(features, 3, 0.04, 10.0, 1.6)?;
+    let mut keypoints = Vector::<core::KeyPoint>::new();
+    let mut descriptors = Mat::default();
+    sift.detect_and_compute(&image, &core::no_array(), &mut keypoints, &mut descriptors, false)?;
+    let points = keypoints
+        .iter()
+        .map(|k| (k.pt().x as f64, k.pt().y as f64))
+        .collect::<Vec<_>>();
+    let descriptors = if points.is_empty() {
+        Vec::new()
+    } else {
+        descriptors.data_typed::<f32>()?.to_vec()
+    };
+    Ok(Features { points, descriptors })
+}
+
+/// For each query descriptor, the index of its best train match when it passes the ratio test.
+fn ratio_matches(query: &Features, train: &Features, ratio: f32) -> Result<Vec<Option<usize>>, PairError> {
+    let q = Mat::new_rows_cols_with_data(query.points.len() as i32, 128, &query.descriptors)?;
+    let t = Mat::new_rows_cols_with_data(train.points.len() as i32, 128, &train.descriptors)?;
+    let mut matcher = BFMatcher::create(core::NORM_L2, false)?;
+    let mut knn = Vector::<Vector<core::DMatch>>::new();
+    features2d::DescriptorMatcherTraitConst::knn_train_match(&matcher, &q, &t, &mut knn, 2, &core::no_array(), false)?;
+    let _ = &mut matcher;
+    Ok(knn
+        .iter()
+        .map(|m| {
+            if m.len() < 2 {
+                return None;
+            }
+            let (best, second) = (m.get(0).ok()?, m.get(1).ok()?);
+            (best.distance < ratio * second.distance).then_some(best.train_idx as usize)
+        })
+        .collect())
+}
+
+/// Matches that pass the ratio test both ways and pick each other.
+fn mutual_matches(a: &Features, b: &Features, ratio: f32) -> Result<Vec<(usize, usize)>, PairError> {
+    if a.points.len() < 2 || b.points.len() < 2 {
+        return Ok(Vec::new());
+    }
+    let forward = ratio_matches(a, b, ratio)?;
+    let backward = ratio_matches(b, a, ratio)?;
+    Ok(forward
+        .iter()
+        .enumerate()
+        .filter_map(|(i, j)| j.filter(|j| backward[*j] == Some(i)).map(|j| (i, j)))
+        .collect())
+}
+
+struct RotationFit {
+    rotation: Rotation3<f64>,
+    inliers: usize,
+    /// Median angle between b's rays and the rotated rays of a, over the inliers (radians).
+    residual_rad: f64,
+}
+
+/// A homography between the pixels, in normalised coordinates (`K_b⁻¹·H·K_a`, which is `R`
+/// up to scale for a pure rotation), taken to its nearest rotation.
+fn fit_rotation(
+    pa: &Vector<core::Point2d>,
+    pb: &Vector<core::Point2d>,
+    (ka, kb): (&Intrinsics, &Intrinsics),
+    rays_a: &[Vector3<f64>],
+    rays_b: &[Vector3<f64>],
+    threshold_px: f64,
+) -> Result<Option<RotationFit>, PairError> {
+    let mut mask = Mat::default();
+    let h = calib3d::find_homography_ext(pa, pb, calib3d::USAC_MAGSAC, threshold_px, &mut mask, 2000, 0.999)?;
+    if h.empty() {
+        return Ok(None);
+    }
+    let h = cv::read3x3(&h)?;
+    let Some(kb_inverse) = kb.matrix().try_inverse() else {
+        return Ok(None);
+    };
+    let mut normalised = kb_inverse * h * ka.matrix();
+    if normalised.determinant() < 0.0 {
+        normalised = -normalised;
+    }
+    let rotation = cv::nearest_rotation(&normalised);
+    let inliers = cv::read_mask(&mask, rays_a.len())?;
+    let mut residuals: Vec<f64> = rays_a
+        .iter()
+        .zip(rays_b)
+        .zip(&inliers)
+        .filter(|(_, k)| **k)
+        .map(|((ra, rb), _)| cv::angle_deg(&(rotation * ra), rb).to_radians())
+        .collect();
+    let count = residuals.len();
+    Ok(cv::median(&mut residuals).map(|residual_rad| RotationFit {
+        rotation,
+        inliers: count,
+        residual_rad,
+    }))
+}
+
+struct TranslationFit {
+    rotation: Rotation3<f64>,
+    /// Unit length.
+    translation: Vector3<f64>,
+    /// Per match: an essential inlier in front of both cameras.
+    inliers: Vec<bool>,
+    /// Triangulated points in a's frame (non-homogeneous), per match.
+    points: Vec<Option<Vector3<f64>>>,
+    /// Median angle between b's rays and a's rays rotated into b, over the inliers.
+    parallax_deg: f64,
+}
+
+fn fit_translation(
+    pa: &Vector<core::Point2d>,
+    pb: &Vector<core::Point2d>,
+    rays_a: &[Vector3<f64>],
+    rays_b: &[Vector3<f64>],
+    (camera_a, camera_b): &(Mat, Mat),
+    same_camera: bool,
+    threshold_px: f64,
+) -> Result<Option<TranslationFit>, PairError> {
+    let mut mask = Mat::default();
+    let e = if same_camera {
+        calib3d::find_essential_mat(
+            pa,
+            pb,
+            camera_a,
+            calib3d::USAC_MAGSAC,
+            0.999,
+            threshold_px,
+            2000,
+            &mut mask,
+        )?
+    } else {
+        let none = Mat::default();
+        calib3d::find_essential_mat_3(
+            pa,
+            pb,
+            camera_a,
+            &none,
+            camera_b,
+            &none,
+            calib3d::RANSAC,
+            0.999,
+            threshold_px,
+            &mut mask,
+        )?
+    };
+    if e.rows() < 3 || e.cols() != 3 {
+        return Ok(None);
+    }
+    let e = e.row_range(&core::Range::new(0, 3)?)?.try_clone()?;
+    let (mut r, mut t, mut triangulated) = (Mat::default(), Mat::default(), Mat::default());
+    // Points farther than this many baselines count as at infinity (and fail cheirality).
+    let distance = 200.0;
+    // recoverPose takes one camera matrix: give it normalised coordinates and the identity.
+    let na = cv::points2(rays_a.iter().map(|r| (r.x, r.y)));
+    let nb = cv::points2(rays_b.iter().map(|r| (r.x, r.y)));
+    let eye = cv::identity()?;
+    calib3d::recover_pose_triangulated(
+        &e,
+        &na,
+        &nb,
+        &eye,
+        &mut r,
+        &mut t,
+        distance,
+        &mut mask,
+        &mut triangulated,
+    )?;
+    let inliers = cv::read_mask(&mask, pa.len())?;
+    if !inliers.iter().any(|k| *k) {
+        return Ok(None);
+    }
+    let rotation = Rotation3::from_matrix_unchecked(cv::read3x3(&r)?);
+    let translation = cv::read_vector3(&t)?.normalize();
+    let mut homogeneous = Mat::default();
+    triangulated.convert_to(&mut homogeneous, core::CV_64F, 1.0, 0.0)?;
+    let n = pa.len();
+    let mut points = vec![None; n];
+    if homogeneous.rows() == 4 && homogeneous.cols() as usize == n {
+        for (k, point) in points.iter_mut().enumerate() {
+            let get = |row: i32| homogeneous.at_2d::<f64>(row, k as i32).copied();
+            let w = get(3)?;
+            if inliers[k] && w.abs() > 1e-12 {
+                let p = Vector3::new(get(0)? / w, get(1)? / w, get(2)? / w);
+                *point = (p.z > 0.0 && p.iter().all(|v| v.is_finite())).then_some(p);
+            }
+        }
+    }
+    let mut parallax: Vec<f64> = (0..n)
+        .filter(|k| inliers[*k])
+        .map(|k| cv::angle_deg(&(rotation * rays_a[k]), &rays_b[k]))
+        .collect();
+    Ok(Some(TranslationFit {
+        rotation,
+        translation,
+        inliers,
+        points,
+        parallax_deg: cv::median(&mut parallax).unwrap_or(0.0),
+    }))
+}
+
+/// Triangulated inliers as depth samples in view a, weighted by triangulation angle.
+fn depth_samples(matches: &[(usize, usize)], fa: &Features, fit: &TranslationFit) -> Vec<DepthSample> {
+    // Camera b's centre in a's frame: x_b = R x_a + t = 0 ⇒ x_a = −Rᵀ t.
+    let centre_b = -(fit.rotation.inverse() * fit.translation);
+    matches
+        .iter()
+        .zip(&fit.points)
+        .filter_map(|((i, _), p)| {
+            let p = (*p)?;
+            let angle = cv::angle_deg(&p, &(p - centre_b));
+            // Depth error grows as 1/angle: under 0.2° the depth is mostly noise.
+            (angle >= 0.2).then(|| DepthSample {
+                u: fa.points[*i].0,
+                v: fa.points[*i].1,
+                depth: p.z,
+                confidence: (angle / 2.0).min(1.0),
+            })
+        })
+        .collect()
+}
