@@ -38,7 +38,7 @@ if [ "${#missing[@]}" -gt 0 ]; then
 fi
 
 here=$(cd "$(dirname "$0")/.." && pwd)
-if ! python3 -c "import py360convert, PIL, numpy" 2>/dev/null; then
+if ! python3 -c "import py360convert, PIL, numpy, onnx, onnxruntime" 2>/dev/null; then
   echo "install.sh: installing the Python reference (tests/reference/requirements.txt)"
   python3 -m pip install -q -r "$here/tests/reference/requirements.txt" 2>/dev/null \
     || python3 -m pip install -q --break-system-packages -r "$here/tests/reference/requirements.txt"

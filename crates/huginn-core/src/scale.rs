@@ -111,8 +111,8 @@ impl Default for FloorFit {
     fn default() -> Self {
         Self {
             camera_height_m: 1.6,
-            max_tilt_deg: 12.0,
-            min_depression_deg: 8.0,
+            max_tilt_deg: 6.0,
+            min_depression_deg: 12.0,
             inlier_fraction: 0.04,
             min_inliers: 8,
         }
@@ -174,8 +174,7 @@ fn support(points: &[(Vector3<f64>, f64)], n: &Vector3<f64>, h: f64, fraction: f
 }
 
 /// Deterministic RANSAC (a fixed-seed generator: the same samples give the same floor).
-/// Among near-vertical planes the one with the most confidence-weighted support wins; the
-/// floor is the largest horizontal surface under a walking camera.
+/// Planes are near-horizontal (normal within the tilt limit of gravity).
 fn ransac_floor(points: &[(Vector3<f64>, f64)], s: &FloorFit) -> Option<(Vector3<f64>, f64, usize)> {
     let cos_tilt = s.max_tilt_deg.to_radians().cos();
     let mut state: u64 = 0x9E37_79B9_7F4A_7C15;
@@ -200,14 +199,26 @@ fn ransac_floor(points: &[(Vector3<f64>, f64)], s: &FloorFit) -> Option<(Vector3
             hypotheses.push(plane);
         }
     }
-    for (n, h) in hypotheses {
-        let (weight, count) = support(points, &n, h, s.inlier_fraction);
-        let better = match best {
+    let scored: Vec<(f64, Vector3<f64>, f64, usize)> = hypotheses
+        .into_iter()
+        .map(|(n, h)| {
+            let (weight, count) = support(points, &n, h, s.inlier_fraction);
+            (weight, n, h, count)
+        })
+        .collect();
+    // Nothing lies below the floor, but table tops and box lids lie above it: among the
+    // well-supported planes (at least half the best support), the lowest is the floor.
+    let best_weight = scored.iter().map(|c| c.0).fold(0.0, f64::max);
+    for candidate in scored {
+        if candidate.0 < 0.5 * best_weight || candidate.3 < s.min_inliers {
+            continue;
+        }
+        let lower = match best {
             None => true,
-            Some((w, _, bh, _)) => weight > w || (weight == w && h > bh),
+            Some((_, _, bh, _)) => candidate.2 > bh,
         };
-        if better {
-            best = Some((weight, n, h, count));
+        if lower {
+            best = Some(candidate);
         }
     }
     best.map(|(_, n, h, count)| (n, h, count))

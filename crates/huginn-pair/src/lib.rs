@@ -17,6 +17,8 @@ pub mod model;
 pub mod onnx;
 pub mod pointmap;
 pub mod prep;
+pub mod scale;
 pub mod sift;
+pub mod spec;
 
 pub use model::{DepthMap, DepthModel, PairError, PairEstimate, PairModel, RelativePose, View, ViewKey};

@@ -150,3 +150,71 @@ fn sift_on_the_real_street_pair() {
         );
     }
 }
+
+/// A depth model that reads the synthetic truth: test-only, to check the depth-model path
+/// of the scale fit without weights.
+struct TruthDepth<'a>(&'a huginn_synth::Truth);
+
+impl huginn_pair::DepthModel for TruthDepth<'_> {
+    fn name(&self) -> String {
+        "truth-depth-oracle (test only)".into()
+    }
+    fn depth(&mut self, view: &View) -> Result<huginn_pair::DepthMap, huginn_pair::PairError> {
+        let frame = &self.0.frames[view.key.source as usize];
+        Ok(huginn_pair::DepthMap {
+            width: view.spec.width,
+            height: view.spec.height,
+            metres: self.0.depth_view(frame, &view.spec),
+        })
+    }
+}
+
+/// Metric scale on consecutive synthetic frames, looking along and across the walk: the
+/// camera-height prior (floor fit) within 10% and a depth oracle within 3%, as the median
+/// relative error of the metric baseline.
+#[test]
+fn metric_scale_from_camera_height_and_from_depth() {
+    let mut model = estimator();
+    let floor = huginn_core::scale::FloorFit {
+        camera_height_m: 1.6,
+        ..Default::default()
+    };
+    let (mut height_errors, mut depth_errors, mut unscaled) = (Vec::new(), Vec::new(), 0);
+    for kind in [SceneKind::Room, SceneKind::Street, SceneKind::Loop] {
+        let truth = scene(kind, 7, 6.0, 1);
+        let mut views = Views::new(&truth);
+        for i in 0..5u64 {
+            for yaw in [0.0, 90.0, 180.0, 270.0] {
+                let spec = ViewSpec::square(yaw, 0.0, 90.0, 512);
+                let (a, b) = (views.get(i, spec), views.get(i + 1, spec));
+                let e = model.estimate(&a, &b).unwrap();
+                if !e.overlapping() {
+                    continue;
+                }
+                let true_baseline = huginn_synth::oracle::relative_pose(&truth.frames[i as usize], &spec, &truth.frames[i as usize + 1], &spec)
+                    .1
+                    .norm();
+                let t = e.pose.unwrap().translation.map(|t| t.norm()).unwrap_or(0.0);
+                match huginn_pair::scale::fit_scale::<TruthDepth>(&e, &a, None, &floor).unwrap() {
+                    Some(fit) => height_errors.push((fit.sigma * t - true_baseline).abs() / true_baseline),
+                    None => unscaled += 1,
+                }
+                if let Some(fit) = huginn_pair::scale::fit_scale(&e, &a, Some(&mut TruthDepth(&truth)), &floor).unwrap() {
+                    assert_eq!(fit.source, huginn_core::scale::ScaleSource::DepthModel);
+                    depth_errors.push((fit.sigma * t - true_baseline).abs() / true_baseline);
+                }
+            }
+        }
+        model.clear_cache();
+    }
+    let (n_height, n_depth) = (height_errors.len(), depth_errors.len());
+    let (height, depth) = (median(height_errors), median(depth_errors));
+    eprintln!(
+        "camera-height prior: median baseline error {:.1}% over {n_height} pairs ({unscaled} without a floor); depth oracle: {:.2}% over {n_depth}",
+        height * 100.0,
+        depth * 100.0
+    );
+    assert!(n_height >= 20 && n_depth >= 20);
+    assert!(height <= 0.10, "camera-height prior: {:.1}%", height * 100.0);
+    assert!(depth <= 0.03, "depth oracle: {:.2}%", depth * 100.0);
+}

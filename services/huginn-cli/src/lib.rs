@@ -9,6 +9,9 @@ use huginn_synth::{SceneKind, SynthConfig, Truth};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
+mod pair;
+pub use pair::PairArgs;
+
 #[derive(Debug, Parser)]
 #[command(
     name = "huginn",
@@ -28,6 +31,8 @@ pub enum Command {
     Synth(SynthArgs),
     /// Cut one perspective view out of a panorama image or a video frame.
     Views(ViewsArgs),
+    /// Estimate the relative pose and overlap of two views, printed as JSON.
+    Pair(PairArgs),
     /// Print what Huginn reads from a video: codec, size, rate, duration, projection.
     Probe(ProbeArgs),
     /// Create or upgrade the database schema (Postgres or SQLite).
@@ -151,6 +156,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Synth(args) => synth(&args),
         Command::Views(args) => views(&args),
         Command::Probe(args) => probe(&args),
+        Command::Pair(args) => pair::pair(&args),
         Command::Migrate(args) => migrate(&args),
     }
 }

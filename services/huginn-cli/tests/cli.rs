@@ -195,3 +195,54 @@ fn migrate_creates_the_sqlite_schema_and_is_idempotent() {
         text(&out)
     );
 }
+
+fn json(out: &Output) -> serde_json::Value {
+    assert!(out.status.success(), "huginn failed: {}", text(out));
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("not JSON ({e}): {}", text(out)))
+}
+
+#[test]
+fn pair_estimates_the_street_panoramas_and_a_video_pair() {
+    let (a, b) = (media("street_pano_a.jpg"), media("street_pano_b.jpg"));
+    let estimate = json(&huginn(&["pair", &a, &b, "--yaw", "0,0"]));
+    assert_eq!(estimate["overlapping"], true, "{estimate}");
+    assert_eq!(estimate["motion"], "translation");
+    let t: Vec<f64> = serde_json::from_value(estimate["translation_direction"].clone()).unwrap();
+    assert!(t[2].abs() > 0.9, "translation along the road (the view's z): {t:?}");
+    assert!(estimate["rotation"]["angle_deg"].as_f64().unwrap() < 3.0);
+    let q = &estimate["rotation"]["quaternion"];
+    assert!(q["w"].as_f64().unwrap() > 0.99, "{q}");
+    assert!(estimate["threshold"].as_f64().unwrap() > 0.0);
+    assert!(estimate["scale"]["source"].is_string());
+
+    // Opposite headings of the two panoramas share nothing.
+    let apart = json(&huginn(&["pair", &a, &b, "--yaw", "0,180"]));
+    assert_eq!(apart["overlapping"], false, "{apart}");
+
+    // Two frames of the tunnel video, looking down the tunnel.
+    let video = json(&huginn(&["pair", &media("lhc_tunnel_pano.webm"), "--at", "1,2", "--yaw", "0,0"]));
+    assert_eq!(video["overlapping"], true, "{video}");
+    assert_eq!(video["a"]["time_s"], 1.0);
+}
+
+#[test]
+fn pair_refuses_bad_requests_with_the_reason() {
+    let (a, b) = (media("street_pano_a.jpg"), media("street_pano_b.jpg"));
+    let video = media("lhc_tunnel_pano.webm");
+    for (args, says) in [
+        (vec!["pair", &a, &b], "--fov"),
+        (vec!["pair", &a, &b, "--yaw", "0,0,90"], "--yaw takes two values"),
+        (vec!["pair", &a, &b, "--yaw", "0,0", "--model", "orb"], "\"orb\""),
+        (vec!["pair", &a, &b, "--yaw", "0,0", "--model", "dust3r:/missing.onnx"], "/missing.onnx"),
+        (vec!["pair", &a, &b, "--yaw", "0,0", "--device", "tpu"], "\"tpu\""),
+        (vec!["pair", &video, "--yaw", "0,0"], "--at"),
+        (vec!["pair", &video, "--at", "1,2"], "--yaw"),
+        (vec!["pair", &a, "--at", "1,2", "--yaw", "0,0"], "needs a video"),
+        (vec!["pair", "/missing.png", &b, "--fov", "90"], "/missing.png"),
+    ] {
+        let out = huginn(&args);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        let message = String::from_utf8_lossy(&out.stderr);
+        assert!(message.contains(says), "{args:?}: {message}");
+    }
+}
