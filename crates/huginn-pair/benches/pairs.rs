@@ -62,8 +62,15 @@ fn main() {
     let warm = pairs.len() as f64 / warm_s;
     let window = pairs.len() as f64 / (keypoints_s + warm_s);
 
-    println!("pair estimation, 512×512 views, sift-magsac, {} pairs ({overlapping} overlapping), {} cores", pairs.len(), std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    println!(
+        "pair estimation, 512×512 views, sift-magsac, {} pairs ({overlapping} overlapping), {} cores",
+        pairs.len(),
+        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+    );
     println!("  cold (keypoints per pair):     {cold:8.1} pairs/s");
     println!("  warm (keypoints cached):       {warm:8.1} pairs/s");
-    println!("  window (each view once):       {window:8.1} pairs/s  ({:.0}% of the time on keypoints)", 100.0 * keypoints_s / (keypoints_s + warm_s));
+    println!(
+        "  window (each view once):       {window:8.1} pairs/s  ({:.0}% of the time on keypoints)",
+        100.0 * keypoints_s / (keypoints_s + warm_s)
+    );
 }

@@ -21,7 +21,9 @@ pub fn load_pair_model(spec: &str, device: Device) -> Result<Box<dyn PairModel>,
             let paths: Vec<PathBuf> = files.split(',').map(PathBuf::from).collect();
             Ok(Box::new(Dust3r::load(&paths, device, Dust3rSettings::default())?))
         }
-        _ => Err(PairError::BadInput(format!("pair model {spec:?}: expected {PAIR_FORMS}"))),
+        _ => Err(PairError::BadInput(format!(
+            "pair model {spec:?}: expected {PAIR_FORMS}"
+        ))),
     }
 }
 
@@ -42,10 +44,14 @@ mod tests {
     fn specs_parse_or_say_what_was_expected() {
         assert!(load_pair_model("sift", Device::Cpu).unwrap().name().starts_with("sift"));
         for bad in ["", "orb", "dust3r:", "sift:x"] {
-            let Err(e) = load_pair_model(bad, Device::Cpu) else { panic!("{bad:?} loaded") };
+            let Err(e) = load_pair_model(bad, Device::Cpu) else {
+                panic!("{bad:?} loaded")
+            };
             assert!(e.to_string().contains(PAIR_FORMS), "{e}");
         }
-        let Err(e) = load_depth_model("midas:x.onnx", Device::Cpu) else { panic!() };
+        let Err(e) = load_depth_model("midas:x.onnx", Device::Cpu) else {
+            panic!()
+        };
         assert!(e.to_string().contains("\"midas:x.onnx\""), "{e}");
     }
 }

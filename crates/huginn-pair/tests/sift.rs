@@ -191,15 +191,21 @@ fn metric_scale_from_camera_height_and_from_depth() {
                 if !e.overlapping() {
                     continue;
                 }
-                let true_baseline = huginn_synth::oracle::relative_pose(&truth.frames[i as usize], &spec, &truth.frames[i as usize + 1], &spec)
-                    .1
-                    .norm();
+                let true_baseline = huginn_synth::oracle::relative_pose(
+                    &truth.frames[i as usize],
+                    &spec,
+                    &truth.frames[i as usize + 1],
+                    &spec,
+                )
+                .1
+                .norm();
                 let t = e.pose.unwrap().translation.map(|t| t.norm()).unwrap_or(0.0);
                 match huginn_pair::scale::fit_scale::<TruthDepth>(&e, &a, None, &floor).unwrap() {
                     Some(fit) => height_errors.push((fit.sigma * t - true_baseline).abs() / true_baseline),
                     None => unscaled += 1,
                 }
-                if let Some(fit) = huginn_pair::scale::fit_scale(&e, &a, Some(&mut TruthDepth(&truth)), &floor).unwrap() {
+                if let Some(fit) = huginn_pair::scale::fit_scale(&e, &a, Some(&mut TruthDepth(&truth)), &floor).unwrap()
+                {
                     assert_eq!(fit.source, huginn_core::scale::ScaleSource::DepthModel);
                     depth_errors.push((fit.sigma * t - true_baseline).abs() / true_baseline);
                 }

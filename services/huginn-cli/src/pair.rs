@@ -57,7 +57,8 @@ fn two(values: &Option<Vec<f64>>, flag: &str) -> anyhow::Result<Option<(f64, f64
 }
 
 fn cut(pano: &image::RgbImage, spec: ViewSpec, what: &str) -> anyhow::Result<image::RgbImage> {
-    let map = ProjectionMap::new(spec, pano.width(), pano.height()).with_context(|| format!("cutting a view of {what}"))?;
+    let map =
+        ProjectionMap::new(spec, pano.width(), pano.height()).with_context(|| format!("cutting a view of {what}"))?;
     Ok(render_view(pano, &map))
 }
 
@@ -80,13 +81,18 @@ fn views(args: &PairArgs) -> anyhow::Result<[(View, serde_json::Value); 2]> {
             if is_image_path(video) {
                 bail!("{}: --at needs a video, this is an image", video.display());
             }
-            let Some((ya, yb)) = yaw else { bail!("a video pair needs --yaw A,B") };
+            let Some((ya, yb)) = yaw else {
+                bail!("a video pair needs --yaw A,B")
+            };
             let mut out = Vec::new();
             for (k, (t, y, p)) in [(at.0, ya, pitch.0), (at.1, yb, pitch.1)].into_iter().enumerate() {
                 let frame = VideoReader::open(video)?.frame_at(t)?;
                 let s = spec(y, p)?;
                 let image = cut(&frame.image, s, &format!("{} at {t} s", video.display()))?;
-                out.push((View::new(k as u64, s, Arc::new(image))?, describe(&s, video.display().to_string(), Some(frame.time_s))));
+                out.push((
+                    View::new(k as u64, s, Arc::new(image))?,
+                    describe(&s, video.display().to_string(), Some(frame.time_s)),
+                ));
             }
             let [a, b]: [_; 2] = out.try_into().expect("two views");
             Ok([a, b])
@@ -109,7 +115,10 @@ fn views(args: &PairArgs) -> anyhow::Result<[(View, serde_json::Value); 2]> {
                     // Perspective images as they are.
                     None => {
                         let Some(fov) = args.fov else {
-                            bail!("{}: give the images' horizontal field of view with --fov (or --yaw A,B to cut views from panoramas)", path.display())
+                            bail!(
+                                "{}: give the images' horizontal field of view with --fov (or --yaw A,B to cut views from panoramas)",
+                                path.display()
+                            )
                         };
                         let s = ViewSpec {
                             yaw_deg: 0.0,
@@ -123,7 +132,10 @@ fn views(args: &PairArgs) -> anyhow::Result<[(View, serde_json::Value); 2]> {
                         (image, s)
                     }
                 };
-                out.push((View::new(k as u64, s, Arc::new(view))?, describe(&s, path.display().to_string(), None)));
+                out.push((
+                    View::new(k as u64, s, Arc::new(view))?,
+                    describe(&s, path.display().to_string(), None),
+                ));
             }
             let [a, b]: [_; 2] = out.try_into().expect("two views");
             Ok([a, b])

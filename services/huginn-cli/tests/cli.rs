@@ -220,7 +220,14 @@ fn pair_estimates_the_street_panoramas_and_a_video_pair() {
     assert_eq!(apart["overlapping"], false, "{apart}");
 
     // Two frames of the tunnel video, looking down the tunnel.
-    let video = json(&huginn(&["pair", &media("lhc_tunnel_pano.webm"), "--at", "1,2", "--yaw", "0,0"]));
+    let video = json(&huginn(&[
+        "pair",
+        &media("lhc_tunnel_pano.webm"),
+        "--at",
+        "1,2",
+        "--yaw",
+        "0,0",
+    ]));
     assert_eq!(video["overlapping"], true, "{video}");
     assert_eq!(video["a"]["time_s"], 1.0);
 }
@@ -233,7 +240,10 @@ fn pair_refuses_bad_requests_with_the_reason() {
         (vec!["pair", &a, &b], "--fov"),
         (vec!["pair", &a, &b, "--yaw", "0,0,90"], "--yaw takes two values"),
         (vec!["pair", &a, &b, "--yaw", "0,0", "--model", "orb"], "\"orb\""),
-        (vec!["pair", &a, &b, "--yaw", "0,0", "--model", "dust3r:/missing.onnx"], "/missing.onnx"),
+        (
+            vec!["pair", &a, &b, "--yaw", "0,0", "--model", "dust3r:/missing.onnx"],
+            "/missing.onnx",
+        ),
         (vec!["pair", &a, &b, "--yaw", "0,0", "--device", "tpu"], "\"tpu\""),
         (vec!["pair", &video, "--yaw", "0,0"], "--at"),
         (vec!["pair", &video, "--at", "1,2"], "--yaw"),
