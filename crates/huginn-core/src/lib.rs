@@ -9,6 +9,8 @@
 //! * [`equirect`]: the mapping between directions and equirectangular pixel coordinates.
 //! * [`projection`]: cutting perspective views out of an equirectangular panorama.
 //! * [`quaternion`]: the `{w, x, y, z}` rotation record files and tables store.
+//! * [`search`]: the pair search's plan: window pairs, view-combination prefilter, refinement
+//!   turns, propagation order.
 //! * [`scale`]: metric scale for an up-to-scale pose (weighted median, camera-height prior).
 
 pub mod camera;
@@ -16,6 +18,7 @@ pub mod equirect;
 pub mod projection;
 pub mod quaternion;
 pub mod scale;
+pub mod search;
 
 pub use camera::{Intrinsics, ViewSpec, ViewSpecError};
 pub use equirect::{direction_to_pixel, pixel_to_direction};

@@ -164,6 +164,72 @@ macro_rules! dialect_neutral_queries {
                 frame_pairs,
             })
         }
+
+        pub(crate) async fn stored_pairs(pool: &$pool, video_id: &str) -> Result<Vec<StoredPair>, StoreError> {
+            use sqlx::Row;
+            // Casts make the column types the same on both backends.
+            let rows = sqlx::query(
+                "SELECT CAST(frame_a AS BIGINT), CAST(frame_b AS BIGINT), CAST(view_a AS BIGINT), CAST(view_b AS BIGINT),
+                        time_a_s, time_b_s, yaw_a_deg, pitch_a_deg, yaw_b_deg, pitch_b_deg, fov_deg,
+                        CAST(size_px AS BIGINT), mu, qw, qx, qy, qz, tx_m, ty_m, tz_m, scale_source, found_by,
+                        CAST(CASE WHEN refined THEN 1 ELSE 0 END AS BIGINT)
+                 FROM pairs WHERE video_id = $1 ORDER BY frame_a, frame_b, view_a, view_b",
+            )
+            .bind(video_id)
+            .fetch_all(pool)
+            .await?;
+            rows.iter()
+                .map(|r| {
+                    let f = |i: usize| r.try_get::<f64, _>(i);
+                    let t: [Option<f64>; 3] = [r.try_get(17)?, r.try_get(18)?, r.try_get(19)?];
+                    Ok(StoredPair {
+                        frame_a: r.try_get::<i64, _>(0)? as u32,
+                        frame_b: r.try_get::<i64, _>(1)? as u32,
+                        view_a: r.try_get::<i64, _>(2)? as u16,
+                        view_b: r.try_get::<i64, _>(3)? as u16,
+                        time_a_s: f(4)?,
+                        time_b_s: f(5)?,
+                        a: Angles { yaw_deg: f(6)?, pitch_deg: f(7)? },
+                        b: Angles { yaw_deg: f(8)?, pitch_deg: f(9)? },
+                        fov_deg: f(10)?,
+                        size_px: r.try_get::<i64, _>(11)? as u32,
+                        mu: f(12)?,
+                        rotation: Quaternion { w: f(13)?, x: f(14)?, y: f(15)?, z: f(16)? },
+                        translation_m: match t {
+                            [Some(x), Some(y), Some(z)] => Some([x, y, z]),
+                            _ => None,
+                        },
+                        scale_source: r.try_get(20)?,
+                        found_by: r.try_get(21)?,
+                        refined: r.try_get::<i64, _>(22)? != 0,
+                    })
+                })
+                .collect()
+        }
+
+        pub(crate) async fn frame_times(pool: &$pool, video_id: &str) -> Result<Vec<f64>, StoreError> {
+            let rows: Vec<(f64,)> = sqlx::query_as("SELECT time_s FROM frames WHERE video_id = $1 ORDER BY frame_index")
+                .bind(video_id)
+                .fetch_all(pool)
+                .await?;
+            Ok(rows.into_iter().map(|(t,)| t).collect())
+        }
+
+        pub(crate) async fn summary(pool: &$pool, video_id: &str) -> Result<Option<serde_json::Value>, StoreError> {
+            let text: Option<(Option<String>,)> = sqlx::query_as("SELECT CAST(summary AS TEXT) FROM videos WHERE id = $1")
+                .bind(video_id)
+                .fetch_optional(pool)
+                .await?;
+            match text {
+                None => Err(StoreError::UnknownVideo(video_id.to_owned())),
+                Some((None,)) => Ok(None),
+                Some((Some(t),)) => Ok(Some(serde_json::from_str(&t).map_err(|e| StoreError::InvalidRow {
+                    video_id: video_id.to_owned(),
+                    row: "its summary".into(),
+                    problem: format!("not JSON: {e}"),
+                })?)),
+            }
+        }
     };
 }
 

@@ -145,6 +145,51 @@ impl From<VideoRow> for VideoRecord {
     }
 }
 
+/// A view pair as stored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredPair {
+    pub frame_a: u32,
+    pub frame_b: u32,
+    pub view_a: u16,
+    pub view_b: u16,
+    pub time_a_s: f64,
+    pub time_b_s: f64,
+    pub a: Angles,
+    pub b: Angles,
+    pub fov_deg: f64,
+    pub size_px: u32,
+    pub mu: f64,
+    pub rotation: Quaternion,
+    pub translation_m: Option<[f64; 3]>,
+    pub scale_source: String,
+    pub found_by: String,
+    pub refined: bool,
+}
+
+impl From<&PairRow> for StoredPair {
+    /// What storing `row` gives back.
+    fn from(row: &PairRow) -> Self {
+        StoredPair {
+            frame_a: row.frame_a,
+            frame_b: row.frame_b,
+            view_a: row.view_a,
+            view_b: row.view_b,
+            time_a_s: row.time_a_s,
+            time_b_s: row.time_b_s,
+            a: row.a,
+            b: row.b,
+            fov_deg: row.fov_deg,
+            size_px: row.size_px,
+            mu: row.mu,
+            rotation: row.rotation,
+            translation_m: row.translation_m,
+            scale_source: row.scale_source.as_str().into(),
+            found_by: row.found_by.as_str().into(),
+            refined: row.refined,
+        }
+    }
+}
+
 /// Row counts of one video's results.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ResultCounts {
@@ -314,6 +359,21 @@ impl Store {
 
     pub async fn result_counts(&self, video_id: &str) -> Result<ResultCounts, StoreError> {
         dispatch!(self, pool => backend::result_counts(pool, video_id).await)
+    }
+
+    /// A video's stored view pairs, in key order (what `huginn eval` reads).
+    pub async fn stored_pairs(&self, video_id: &str) -> Result<Vec<StoredPair>, StoreError> {
+        dispatch!(self, pool => backend::stored_pairs(pool, video_id).await)
+    }
+
+    /// The times of a video's stored frames, in frame order.
+    pub async fn frame_times(&self, video_id: &str) -> Result<Vec<f64>, StoreError> {
+        dispatch!(self, pool => backend::frame_times(pool, video_id).await)
+    }
+
+    /// The summary its last commit stored, if any.
+    pub async fn summary(&self, video_id: &str) -> Result<Option<serde_json::Value>, StoreError> {
+        dispatch!(self, pool => backend::summary(pool, video_id).await)
     }
 }
 

@@ -218,6 +218,31 @@ async fn a_commit_stores_everything_and_marks_the_video_done(t: &TestStore) {
     assert_eq!(s.video("v1").await.unwrap().state, "queued");
 }
 
+async fn stored_pairs_read_back_as_written(t: &TestStore) {
+    let s = &t.store;
+    job_with_videos(s, 1).await;
+    let lease = s.lease("v0", "worker-a").await.unwrap();
+    let written = results(params(s).await, 5, "run-1");
+    s.commit(&lease, &written).await.unwrap();
+    let mut expected: Vec<StoredPair> = written.pairs.iter().map(StoredPair::from).collect();
+    expected.sort_by_key(|p| (p.frame_a, p.frame_b, p.view_a, p.view_b));
+    let read = s.stored_pairs("v0").await.unwrap();
+    assert_eq!(read.len(), expected.len());
+    for (r, e) in read.iter().zip(&expected) {
+        assert_eq!(
+            (r.frame_a, r.frame_b, r.view_a, r.view_b, &r.scale_source, &r.found_by),
+            (e.frame_a, e.frame_b, e.view_a, e.view_b, &e.scale_source, &e.found_by)
+        );
+        assert!((r.rotation.w - e.rotation.w).abs() < 1e-12 && (r.mu - e.mu).abs() < 1e-12);
+        assert_eq!(r.translation_m.is_some(), e.translation_m.is_some());
+        assert_eq!(r.refined, e.refined);
+    }
+    assert_eq!(s.summary("v0").await.unwrap(), Some(written.summary.clone()));
+    assert_eq!(s.frame_times("v0").await.unwrap().len(), 5);
+    assert!(s.stored_pairs("nope").await.unwrap().is_empty());
+    assert!(matches!(s.summary("nope").await, Err(StoreError::UnknownVideo(_))));
+}
+
 async fn a_stale_epoch_is_rejected_writes_nothing_and_is_counted(t: &TestStore) {
     let s = &t.store;
     job_with_videos(s, 1).await;
@@ -498,6 +523,7 @@ macro_rules! both_backends {
 
 both_backends!(
     a_commit_stores_everything_and_marks_the_video_done,
+    stored_pairs_read_back_as_written,
     a_stale_epoch_is_rejected_writes_nothing_and_is_counted,
     two_racing_commits_with_different_epochs_exactly_one_wins,
     a_rerun_replaces_the_previous_results_without_duplicates,

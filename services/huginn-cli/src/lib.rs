@@ -9,7 +9,9 @@ use huginn_synth::{SceneKind, SynthConfig, Truth};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
+mod mine;
 mod pair;
+pub use mine::{EvalArgs, MineArgs};
 pub use pair::PairArgs;
 
 #[derive(Debug, Parser)]
@@ -31,6 +33,10 @@ pub enum Command {
     Synth(SynthArgs),
     /// Cut one perspective view out of a panorama image or a video frame.
     Views(ViewsArgs),
+    /// Mine 360° videos into posed view pairs, in one process, into a database.
+    Mine(MineArgs),
+    /// Measure mined pairs against a synthetic video's truth.
+    Eval(EvalArgs),
     /// Estimate the relative pose and overlap of two views, printed as JSON.
     Pair(PairArgs),
     /// Print what Huginn reads from a video: codec, size, rate, duration, projection.
@@ -157,6 +163,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Views(args) => views(&args),
         Command::Probe(args) => probe(&args),
         Command::Pair(args) => pair::pair(&args),
+        Command::Mine(args) => mine::mine(&args),
+        Command::Eval(args) => mine::eval(&args),
         Command::Migrate(args) => migrate(&args),
     }
 }

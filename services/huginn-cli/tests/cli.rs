@@ -256,3 +256,89 @@ fn pair_refuses_bad_requests_with_the_reason() {
         assert!(message.contains(says), "{args:?}: {message}");
     }
 }
+
+#[test]
+fn mine_then_eval_a_synthetic_video() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("scene");
+    let out = huginn(&[
+        "synth",
+        "--out",
+        scene.to_str().unwrap(),
+        "--scene",
+        "street",
+        "--seconds",
+        "5",
+        "--fps",
+        "2",
+        "--width",
+        "1024",
+        "--seed",
+        "2",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let config = dir.path().join("mine.toml");
+    std::fs::write(&config, "size_px = 320\n[refine]\nmax_calls = 1\n").unwrap();
+    let db = format!("sqlite:{}", dir.path().join("m.db").display());
+    let video = scene.join("video.mp4");
+    let mine = huginn(&[
+        "mine",
+        video.to_str().unwrap(),
+        "--db",
+        &db,
+        "--config",
+        config.to_str().unwrap(),
+    ]);
+    assert!(mine.status.success(), "{}", text(&mine));
+    let summary = String::from_utf8_lossy(&mine.stdout);
+    assert!(
+        summary.contains("video.mp4: 5 frames") && summary.contains("pairs kept"),
+        "{summary}"
+    );
+    let truth = scene.join("truth.json");
+    let eval = json(&huginn(&[
+        "eval",
+        "--truth",
+        truth.to_str().unwrap(),
+        "--db",
+        &db,
+        "--config",
+        config.to_str().unwrap(),
+        "--json",
+    ]));
+    assert!(eval["stored_pairs"].as_u64().unwrap() > 5, "{eval}");
+    assert!(eval["precision"].as_f64().unwrap() >= 0.9, "{eval}");
+    assert!(eval["model_calls_per_kept_pair"].as_f64().unwrap() >= 1.0);
+
+    // The effective config prints as TOML; bad input is refused with the reason.
+    let printed = huginn(&[
+        "mine",
+        video.to_str().unwrap(),
+        "--config",
+        config.to_str().unwrap(),
+        "--window",
+        "5",
+        "--print-config",
+    ]);
+    let printed = String::from_utf8_lossy(&printed.stdout);
+    assert!(
+        printed.contains("window = 5") && printed.contains("size_px = 320"),
+        "{printed}"
+    );
+    for (args, says) in [
+        (vec!["mine", "/missing.mp4", "--db", db.as_str()], "/missing.mp4"),
+        (vec!["mine", video.to_str().unwrap(), "--window", "1"], "window 1"),
+        (
+            vec!["eval", "--truth", "/missing.json", "--db", db.as_str()],
+            "/missing.json",
+        ),
+    ] {
+        let out = huginn(&args);
+        assert!(!out.status.success(), "{args:?}");
+        assert!(
+            String::from_utf8_lossy(&out.stderr).contains(says),
+            "{args:?}: {}",
+            text(&out)
+        );
+    }
+}

@@ -1,0 +1,243 @@
+//! The pair search, planned without I/O (PIPELINE.md, stages 3, 4 and 7): which frame pairs
+//! the window visits, which view combinations deserve a model call, where refinement turns a
+//! view, and in which order propagation tries frame pairs outside the window. Everything here
+//! is deterministic: the same frames, signatures and kept pairs give the same plan.
+
+use crate::ViewSpec;
+use nalgebra::{Rotation3, Vector3};
+use std::collections::{BTreeMap, BTreeSet};
+
+/// Frame pairs `(t, u)`, `t < u`, with `u − t < window`, in the order the search visits them:
+/// by the later frame, so a frame's pairs are done once it has been decoded and the frames
+/// that left the window are never needed again.
+pub fn window_pairs(frames: usize, window: usize) -> Vec<(usize, usize)> {
+    let mut out = Vec::new();
+    for u in 0..frames {
+        for t in u.saturating_sub(window.saturating_sub(1))..u {
+            out.push((t, u));
+        }
+    }
+    out
+}
+
+/// The frame pairs that enter the window when frame `u` arrives.
+pub fn pairs_ending_at(u: usize, window: usize) -> impl Iterator<Item = (usize, usize)> {
+    (u.saturating_sub(window.saturating_sub(1))..u).map(move |t| (t, u))
+}
+
+/// Every view combination `(i, j)` of two frames with `views` views each: the exhaustive
+/// baseline (16 for the default four views).
+pub fn all_combinations(views: usize) -> Vec<(usize, usize)> {
+    (0..views).flat_map(|i| (0..views).map(move |j| (i, j))).collect()
+}
+
+/// Angle from `a` to `b` in degrees, wrapped to (−180, 180].
+pub fn wrap_deg(d: f64) -> f64 {
+    let r = d.rem_euclid(360.0);
+    if r > 180.0 { r - 360.0 } else { r }
+}
+
+/// The view combinations worth a model call when panorama u is turned `heading_deg` relative
+/// to panorama t (u's yaw 0 looks where t's yaw `heading_deg` looks): views that look the
+/// same way in the world see the same content for the baselines of a walking camera. Ranked
+/// by how far apart their directions are; the best `keep` are returned (ties broken by index,
+/// so the plan is deterministic).
+pub fn aligned_combinations(yaws_deg: &[f64], heading_deg: f64, keep: usize) -> Vec<(usize, usize)> {
+    let mut ranked: Vec<(f64, usize, usize)> = all_combinations(yaws_deg.len())
+        .into_iter()
+        .map(|(i, j)| (wrap_deg(yaws_deg[j] + heading_deg - yaws_deg[i]).abs(), i, j))
+        .collect();
+    ranked.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+    ranked.into_iter().take(keep).map(|(_, i, j)| (i, j)).collect()
+}
+
+/// A panorama's column signature: for each of `bins` longitude bins, the mean horizontal
+/// gradient magnitude of the grey image in the band within `band_deg` of the horizon. Gradients
+/// rather than brightness, so exposure changes between frames matter little. `pixels` is RGB,
+/// row-major, `width × height`, equirectangular.
+pub fn column_signature(pixels: &[u8], width: usize, height: usize, bins: usize, band_deg: f64) -> Vec<f32> {
+    let band_rows = ((band_deg / 180.0) * height as f64).round() as usize;
+    let (top, bottom) = (
+        height / 2 - band_rows.min(height / 2),
+        (height / 2 + band_rows).min(height),
+    );
+    let grey = |x: usize, y: usize| {
+        let p = &pixels[(y * width + x) * 3..(y * width + x) * 3 + 3];
+        0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32
+    };
+    let mut sums = vec![0.0f32; bins];
+    let mut counts = vec![0u32; bins];
+    // Every other row is plenty for a signature and halves the work on 4K frames.
+    for y in (top..bottom).step_by(2) {
+        for x in 0..width {
+            let g = (grey((x + 1) % width, y) - grey((x + width - 1) % width, y)).abs();
+            let bin = x * bins / width;
+            sums[bin] += g;
+            counts[bin] += 1;
+        }
+    }
+    let mut signature: Vec<f32> = sums.iter().zip(&counts).map(|(s, c)| s / (*c).max(1) as f32).collect();
+    let mean = signature.iter().sum::<f32>() / bins as f32;
+    let norm = signature
+        .iter()
+        .map(|v| (v - mean) * (v - mean))
+        .sum::<f32>()
+        .sqrt()
+        .max(1e-6);
+    for v in &mut signature {
+        *v = (*v - mean) / norm;
+    }
+    signature
+}
+
+/// The heading of panorama b relative to panorama a from their column signatures (circular
+/// cross-correlation; the best shift, refined to sub-bin precision by a parabola), in
+/// degrees, and the correlation at the peak (−1..1).
+pub fn relative_heading(a: &[f32], b: &[f32]) -> (f64, f64) {
+    let n = a.len();
+    assert_eq!(n, b.len(), "signatures of different lengths");
+    let correlation = |shift: usize| -> f64 { (0..n).map(|k| a[(k + shift) % n] as f64 * b[k] as f64).sum() };
+    let scores: Vec<f64> = (0..n).map(correlation).collect();
+    let (best, peak) = scores.iter().enumerate().fold(
+        (0, f64::NEG_INFINITY),
+        |(bi, bv), (i, v)| if *v > bv { (i, *v) } else { (bi, bv) },
+    );
+    let (left, right) = (scores[(best + n - 1) % n], scores[(best + 1) % n]);
+    let curvature = left - 2.0 * peak + right;
+    let offset = if curvature < 0.0 {
+        0.5 * (left - right) / curvature
+    } else {
+        0.0
+    };
+    // b's column k matches a's column k + shift: b's yaw 0 looks where a's yaw (shift) looks.
+    (wrap_deg((best as f64 + offset) * 360.0 / n as f64), peak)
+}
+
+/// Where to point view b so that it faces what view a's camera looks at, given b's current
+/// spec and the estimated `R_b_from_a`: a's optical axis, carried into b's panorama, as an
+/// absolute (yaw, pitch) in degrees for b (+yaw right, +pitch up; roll unchanged).
+pub fn turn_towards(b: &ViewSpec, rotation_b_from_a: &Rotation3<f64>) -> (f64, f64) {
+    let axis: Vector3<f64> = b.pano_from_camera() * (rotation_b_from_a * Vector3::z());
+    let yaw = axis.x.atan2(axis.z).to_degrees();
+    // The panorama's y points down, so looking up means negative y.
+    let pitch = (-axis.y).atan2(axis.x.hypot(axis.z)).to_degrees();
+    (wrap_deg(yaw), pitch)
+}
+
+/// Frame pairs outside the window that propagation should try, most promising first: pairs
+/// `(t, u)` with `u − t ≥ window` that are not yet edges but share at least one neighbour in
+/// the frame graph, ordered by how many neighbours they share (then by `t`, `u`).
+pub fn propagation_candidates(
+    edges: &BTreeSet<(usize, usize)>,
+    tried: &BTreeSet<(usize, usize)>,
+    window: usize,
+) -> Vec<(usize, usize)> {
+    let mut neighbours: BTreeMap<usize, BTreeSet<usize>> = BTreeMap::new();
+    for &(a, b) in edges {
+        neighbours.entry(a).or_default().insert(b);
+        neighbours.entry(b).or_default().insert(a);
+    }
+    let mut scored: BTreeMap<(usize, usize), usize> = BTreeMap::new();
+    for (hub, around) in &neighbours {
+        let _ = hub;
+        let list: Vec<usize> = around.iter().copied().collect();
+        for (k, &t) in list.iter().enumerate() {
+            for &u in &list[k + 1..] {
+                let pair = (t.min(u), t.max(u));
+                if pair.1 - pair.0 >= window && !edges.contains(&pair) && !tried.contains(&pair) {
+                    *scored.entry(pair).or_default() += 1;
+                }
+            }
+        }
+    }
+    let mut out: Vec<((usize, usize), usize)> = scored.into_iter().collect();
+    out.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+    out.into_iter().map(|(pair, _)| pair).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{relative_rotation, rotation_from_yaw_pitch_roll};
+    use proptest::prelude::*;
+
+    #[test]
+    fn window_pairs_cover_the_window_once() {
+        let pairs = window_pairs(6, 3);
+        assert_eq!(
+            pairs,
+            vec![(0, 1), (0, 2), (1, 2), (1, 3), (2, 3), (2, 4), (3, 4), (3, 5), (4, 5)]
+        );
+        assert_eq!(window_pairs(1, 20), vec![]);
+        assert_eq!(pairs_ending_at(4, 3).collect::<Vec<_>>(), vec![(2, 4), (3, 4)]);
+        // s·r·L pairs for a long video, as PIPELINE.md counts.
+        assert_eq!(window_pairs(100, 20).len(), 19 * 100 - 19 * 20 / 2);
+    }
+
+    #[test]
+    fn aligned_combinations_pick_views_looking_the_same_way() {
+        let yaws = [0.0, 90.0, 180.0, 270.0];
+        assert_eq!(
+            aligned_combinations(&yaws, 0.0, 4),
+            vec![(0, 0), (1, 1), (2, 2), (3, 3)]
+        );
+        // u turned right by 90°: its yaw 0 looks where t's yaw 90 looks.
+        assert_eq!(
+            aligned_combinations(&yaws, 90.0, 4),
+            vec![(0, 3), (1, 0), (2, 1), (3, 2)]
+        );
+        assert_eq!(aligned_combinations(&yaws, 0.0, 16).len(), 16);
+    }
+
+    proptest! {
+        #[test]
+        fn wrap_stays_in_range(d in -2000.0f64..2000.0) {
+            let w = wrap_deg(d);
+            prop_assert!(w > -180.0 && w <= 180.0);
+            prop_assert!(((d - w) / 360.0 - ((d - w) / 360.0).round()).abs() < 1e-9);
+        }
+
+        /// Shifting a panorama's columns by k is a heading change of k columns' worth.
+        #[test]
+        fn relative_heading_finds_a_column_shift(shift in 0usize..360, seed in 0u64..1000) {
+            let (w, h) = (360, 60);
+            let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let mut next = || { state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407); (state >> 56) as u8 };
+            let column: Vec<u8> = (0..w).map(|_| next()).collect();
+            let pano_a: Vec<u8> = (0..h).flat_map(|_| (0..w).flat_map(|x| [column[x]; 3])).collect();
+            let pano_b: Vec<u8> = (0..h).flat_map(|_| (0..w).flat_map(|x| [column[(x + shift) % w]; 3])).collect();
+            let (sa, sb) = (column_signature(&pano_a, w, h, 360, 30.0), column_signature(&pano_b, w, h, 360, 30.0));
+            let (heading, peak) = relative_heading(&sa, &sb);
+            prop_assert!(wrap_deg(heading - shift as f64).abs() < 0.6, "heading {} for shift {}", heading, shift);
+            prop_assert!(peak > 0.99);
+        }
+    }
+
+    #[test]
+    fn turning_towards_the_first_view_undoes_the_relative_rotation() {
+        let a = ViewSpec::square(0.0, 0.0, 90.0, 64);
+        for (yaw, pitch) in [(30.0, 0.0), (-50.0, 10.0), (20.0, -15.0)] {
+            let b = ViewSpec::square(yaw, pitch, 90.0, 64);
+            let (new_yaw, new_pitch) = turn_towards(&b, &relative_rotation(&a, &b));
+            let turned = rotation_from_yaw_pitch_roll(new_yaw, new_pitch, 0.0);
+            // b turned this way looks along a's optical axis.
+            let axis = turned * Vector3::z();
+            let a_axis = a.pano_from_camera() * Vector3::z();
+            assert!((axis - a_axis).norm() < 1e-9, "{yaw} {pitch}: {new_yaw} {new_pitch}");
+        }
+    }
+
+    #[test]
+    fn propagation_prefers_pairs_with_shared_neighbours() {
+        // 0–5, 5–10 and 0–6, 6–10: (0, 10) shares two neighbours; (5, 6) is inside the window.
+        let edges: BTreeSet<(usize, usize)> = [(0, 5), (5, 10), (0, 6), (6, 10), (10, 30), (5, 30)]
+            .into_iter()
+            .collect();
+        let candidates = propagation_candidates(&edges, &BTreeSet::new(), 8);
+        assert_eq!(candidates[0], (0, 10));
+        assert!(candidates.contains(&(0, 30)) && candidates.contains(&(6, 30)));
+        assert!(!candidates.contains(&(5, 6)), "inside the window");
+        let tried: BTreeSet<(usize, usize)> = [(0, 10)].into_iter().collect();
+        assert_ne!(propagation_candidates(&edges, &tried, 8)[0], (0, 10));
+    }
+}

@@ -1,0 +1,219 @@
+//! Every parameter of a mining run. The whole config is the stored parameter set: every pair
+//! points at the exact settings that produced it.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Which view combinations of a frame pair get a model call.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SearchMode {
+    /// Every combination (16 for four views): the baseline.
+    Exhaustive,
+    /// The combinations whose views look the same way, by the panoramas' relative heading
+    /// from their column signatures.
+    Prefilter,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RefineConfig {
+    pub enabled: bool,
+    /// Most extra model calls per kept pair.
+    pub max_calls: usize,
+    /// First step of the yaw/pitch search, degrees (halved when no step improves μ).
+    pub step_deg: f64,
+}
+
+impl Default for RefineConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            max_calls: 4,
+            step_deg: 10.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PropagationConfig {
+    pub enabled: bool,
+    /// Most extra model calls per video for pairs outside the window.
+    pub budget_calls: usize,
+}
+
+impl Default for PropagationConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            budget_calls: 256,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MineConfig {
+    /// Frames sampled per second of video (r).
+    pub rate_fps: f64,
+    /// Headings of the views cut from every frame, degrees.
+    pub yaws_deg: Vec<f64>,
+    pub pitch_deg: f64,
+    pub fov_deg: f64,
+    pub size_px: u32,
+    /// L: frames t < u are paired when u − t < window (in sampled frames).
+    pub window: usize,
+    pub search: SearchMode,
+    /// Prefilter: combinations kept per frame pair.
+    pub prefilter_keep: usize,
+    /// `sift`, `dust3r:…` (see huginn_pair::spec).
+    pub model: String,
+    /// τ; the model's own default when absent.
+    pub threshold: Option<f64>,
+    /// `depth-anything:…`; without one the camera-height prior sets the scale.
+    pub depth_model: Option<String>,
+    pub device: String,
+    pub camera_height_m: f64,
+    /// Pairs whose metric translation is shorter are near-duplicates and dropped.
+    pub min_translation_m: f64,
+    pub refine: RefineConfig,
+    pub propagation: PropagationConfig,
+    /// Panoramas are resampled to this width before views are cut (enough for 512-pixel views
+    /// at 90°: 2048 columns over 360°); larger frames cost memory, not quality.
+    pub working_width: u32,
+}
+
+impl Default for MineConfig {
+    fn default() -> Self {
+        Self {
+            rate_fps: 1.0,
+            yaws_deg: vec![0.0, 90.0, 180.0, 270.0],
+            pitch_deg: 0.0,
+            fov_deg: 90.0,
+            size_px: 512,
+            window: 20,
+            search: SearchMode::Prefilter,
+            prefilter_keep: 4,
+            model: "sift".into(),
+            threshold: None,
+            depth_model: None,
+            device: "cpu".into(),
+            camera_height_m: 1.6,
+            min_translation_m: 0.25,
+            refine: RefineConfig::default(),
+            propagation: PropagationConfig::default(),
+            working_width: 2048,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: {source}")]
+    Read { path: String, source: std::io::Error },
+    #[error("{path}: {detail}")]
+    Parse { path: String, detail: String },
+    #[error("mining config: {0}")]
+    Invalid(String),
+}
+
+impl MineConfig {
+    /// Reads a TOML file (any field may be left out; unknown fields are an error).
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let config: MineConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            path: path.display().to_string(),
+            detail: e.to_string(),
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        if !(self.rate_fps.is_finite() && self.rate_fps > 0.0 && self.rate_fps <= 60.0) {
+            return bad(format!("rate_fps {} must be in (0, 60]", self.rate_fps));
+        }
+        if self.yaws_deg.is_empty() || self.yaws_deg.len() > 64 || self.yaws_deg.iter().any(|y| !y.is_finite()) {
+            return bad(format!("yaws_deg {:?}: 1 to 64 finite headings", self.yaws_deg));
+        }
+        if self.window < 2 {
+            return bad(format!("window {} must be at least 2", self.window));
+        }
+        if self.prefilter_keep == 0 {
+            return bad("prefilter_keep must be at least 1".into());
+        }
+        if !(self.camera_height_m > 0.0 && self.camera_height_m < 10.0) {
+            return bad(format!("camera_height_m {} must be in (0, 10)", self.camera_height_m));
+        }
+        if !(self.min_translation_m >= 0.0 && self.min_translation_m.is_finite()) {
+            return bad(format!("min_translation_m {} must be ≥ 0", self.min_translation_m));
+        }
+        if self.working_width < 256 || !self.working_width.is_multiple_of(2) {
+            return bad(format!("working_width {} must be even and ≥ 256", self.working_width));
+        }
+        if let Some(t) = self.threshold
+            && !(t.is_finite() && t > 0.0)
+        {
+            return bad(format!("threshold {t} must be positive"));
+        }
+        for spec in self.view_specs() {
+            spec.validate()
+                .map_err(|e| ConfigError::Invalid(format!("views: {e}")))?;
+        }
+        Ok(())
+    }
+
+    pub fn view_specs(&self) -> Vec<huginn_core::ViewSpec> {
+        self.yaws_deg
+            .iter()
+            .map(|&y| huginn_core::ViewSpec::square(y, self.pitch_deg, self.fov_deg, self.size_px))
+            .collect()
+    }
+
+    /// The parameter set as stored.
+    pub fn parameters(&self) -> serde_json::Value {
+        serde_json::to_value(self).expect("the config serialises")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_follow_the_pipeline_and_round_trip_through_toml() {
+        let c = MineConfig::default();
+        c.validate().unwrap();
+        assert_eq!(
+            (c.rate_fps, c.window, c.yaws_deg.len(), c.min_translation_m),
+            (1.0, 20, 4, 0.25)
+        );
+        let text = toml::to_string(&c).unwrap();
+        assert_eq!(toml::from_str::<MineConfig>(&text).unwrap(), c);
+    }
+
+    #[test]
+    fn bad_configs_name_the_field() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("mine.toml");
+        for (text, says) in [
+            ("window = 1", "window 1"),
+            ("rate_fps = 0", "rate_fps 0"),
+            ("windw = 5", "windw"),
+            ("search = \"greedy\"", "greedy"),
+            ("fov_deg = 200", "views"),
+        ] {
+            std::fs::write(&path, text).unwrap();
+            let e = MineConfig::load(&path).unwrap_err().to_string();
+            assert!(e.contains(says), "{text}: {e}");
+        }
+        std::fs::write(&path, "window = 8\n[refine]\nmax_calls = 2\n").unwrap();
+        let c = MineConfig::load(&path).unwrap();
+        assert_eq!((c.window, c.refine.max_calls, c.refine.enabled), (8, 2, true));
+    }
+}

@@ -1,0 +1,153 @@
+//! Mined pairs against the synthetic truth (`huginn eval`).
+//!
+//! * A stored pair is **correct** when its two views, as stored (refined), truly share at
+//!   least [`CORRECT_OVERLAP`] of their content both ways (the geometric overlap from the
+//!   truth's depth).
+//! * The **true pairs** are the windowed view combinations of the sampled frames whose
+//!   initial views share at least [`TRUE_OVERLAP`] both ways and whose cameras are at least
+//!   the config's minimum translation apart; recall is the share of them that was stored
+//!   (same frames, same initial views).
+//! * Errors are measured on the correct pairs: rotation, translation direction, and the
+//!   metric scale error `| |t| − |t_true| | / |t_true|` where a scale exists.
+
+use crate::MineConfig;
+use huginn_core::ViewSpec;
+use huginn_core::search;
+use huginn_store::StoredPair;
+use huginn_synth::Truth;
+use huginn_synth::oracle::Oracle;
+use nalgebra::{Quaternion as NQuaternion, UnitQuaternion, Vector3};
+use serde::Serialize;
+use std::collections::BTreeSet;
+
+pub const CORRECT_OVERLAP: f64 = 0.1;
+pub const TRUE_OVERLAP: f64 = 0.3;
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Report {
+    pub stored_pairs: usize,
+    pub correct_pairs: usize,
+    pub true_pairs: usize,
+    pub true_pairs_found: usize,
+    pub precision: f64,
+    pub recall: f64,
+    pub median_rotation_error_deg: Option<f64>,
+    pub median_direction_error_deg: Option<f64>,
+    pub median_scale_error: Option<f64>,
+    pub scaled_pairs: usize,
+    pub propagated_pairs: usize,
+    pub model_calls: Option<f64>,
+    pub model_calls_per_kept_pair: Option<f64>,
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    Some(v[v.len() / 2])
+}
+
+fn both_ways(
+    oracle: &mut Oracle,
+    truth: &Truth,
+    ta: f64,
+    a: &ViewSpec,
+    tb: f64,
+    b: &ViewSpec,
+) -> (f64, huginn_synth::oracle::TruePair) {
+    let (fa, fb) = (truth.frame_nearest(ta), truth.frame_nearest(tb));
+    let forward = oracle.pair(fa, a, fb, b);
+    let backward = oracle.pair(fb, b, fa, a);
+    (forward.overlap.min(backward.overlap), forward)
+}
+
+/// `frame_times`: the sampled frames' times (the frames table); `model_calls`: from the
+/// stored summary, when there is one.
+pub fn evaluate(
+    truth: &Truth,
+    config: &MineConfig,
+    frame_times: &[f64],
+    pairs: &[StoredPair],
+    model_calls: Option<f64>,
+) -> Report {
+    let mut oracle = Oracle::new(truth);
+    let specs = config.view_specs();
+    let spec_of = |yaw: f64, pitch: f64, p: &StoredPair| ViewSpec {
+        yaw_deg: yaw,
+        pitch_deg: pitch,
+        roll_deg: 0.0,
+        fov_deg: p.fov_deg,
+        width: p.size_px,
+        height: p.size_px,
+    };
+    let (mut correct, mut rotation, mut direction, mut scale) = (0, Vec::new(), Vec::new(), Vec::new());
+    let mut scaled = 0;
+    let mut stored_keys = BTreeSet::new();
+    for p in pairs {
+        stored_keys.insert((p.time_a_s.to_bits(), p.time_b_s.to_bits(), p.view_a, p.view_b));
+        let (a, b) = (
+            spec_of(p.a.yaw_deg, p.a.pitch_deg, p),
+            spec_of(p.b.yaw_deg, p.b.pitch_deg, p),
+        );
+        let (overlap, true_pair) = both_ways(&mut oracle, truth, p.time_a_s, &a, p.time_b_s, &b);
+        if overlap < CORRECT_OVERLAP {
+            continue;
+        }
+        correct += 1;
+        let q =
+            UnitQuaternion::from_quaternion(NQuaternion::new(p.rotation.w, p.rotation.x, p.rotation.y, p.rotation.z));
+        rotation.push(huginn_core::camera::rotation_angle_deg(
+            &(q.to_rotation_matrix() * true_pair.rotation.inverse()),
+        ));
+        if let Some(t) = p.translation_m {
+            scaled += 1;
+            let t = Vector3::from(t);
+            let truth_t = true_pair.translation_m;
+            if truth_t.norm() > 1e-6 && t.norm() > 0.0 {
+                direction.push(
+                    t.normalize()
+                        .dot(&truth_t.normalize())
+                        .clamp(-1.0, 1.0)
+                        .acos()
+                        .to_degrees(),
+                );
+                scale.push((t.norm() - truth_t.norm()).abs() / truth_t.norm());
+            }
+        }
+    }
+    // The true pairs of the window, with the initial views.
+    let mut true_pairs = 0;
+    let mut found = 0;
+    for (t, u) in search::window_pairs(frame_times.len(), config.window) {
+        for (i, j) in search::all_combinations(specs.len()) {
+            let (overlap, true_pair) =
+                both_ways(&mut oracle, truth, frame_times[t], &specs[i], frame_times[u], &specs[j]);
+            if overlap < TRUE_OVERLAP || true_pair.translation_m.norm() < config.min_translation_m {
+                continue;
+            }
+            true_pairs += 1;
+            if stored_keys.contains(&(frame_times[t].to_bits(), frame_times[u].to_bits(), i as u16, j as u16)) {
+                found += 1;
+            }
+        }
+    }
+    let ratio = |a: usize, b: usize| if b == 0 { 0.0 } else { a as f64 / b as f64 };
+    Report {
+        stored_pairs: pairs.len(),
+        correct_pairs: correct,
+        true_pairs,
+        true_pairs_found: found,
+        precision: ratio(correct, pairs.len()),
+        recall: ratio(found, true_pairs),
+        median_rotation_error_deg: median(rotation),
+        median_direction_error_deg: median(direction),
+        median_scale_error: median(scale),
+        scaled_pairs: scaled,
+        propagated_pairs: pairs.iter().filter(|p| p.found_by == "propagation").count(),
+        model_calls,
+        model_calls_per_kept_pair: model_calls
+            .filter(|_| !pairs.is_empty())
+            .map(|c| c / pairs.len() as f64),
+    }
+}

@@ -1,0 +1,491 @@
+//! The mining pipeline of PIPELINE.md over one video: sample, cut views, windowed search with
+//! the view-combination prefilter, refinement, metric scale and the near-duplicate filter,
+//! propagation through the frame graph, and the two levels of pose. The plan is pure
+//! (`huginn_core::search`); this crate runs it with a decoder and a pair model and returns
+//! the rows the store commits.
+
+pub mod config;
+pub mod eval;
+mod frames;
+
+pub use config::{ConfigError, MineConfig, SearchMode};
+
+use frames::Frames;
+use huginn_core::scale::{FloorFit, ScaleSource as CoreScaleSource};
+use huginn_core::search;
+use huginn_core::{Quaternion, ViewSpec};
+use huginn_media::VideoReader;
+use huginn_pair::onnx::Device;
+use huginn_pair::{DepthModel, PairEstimate, PairModel, View};
+use huginn_store::{Angles, FoundBy, FramePairRow, FrameRow, PairRow, ScaleSource};
+use nalgebra::{Rotation3, UnitQuaternion, Vector3};
+use serde::Serialize;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+#[derive(Debug, thiserror::Error)]
+pub enum MineError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Media(#[from] huginn_media::MediaError),
+    #[error(transparent)]
+    Model(#[from] huginn_pair::PairError),
+    #[error("{what}: {source}")]
+    Io { what: String, source: std::io::Error },
+    #[error("{0}")]
+    Internal(String),
+}
+
+/// Counters shown while a video is mined.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Progress {
+    pub frames_decoded: usize,
+    /// Model calls, refinement and propagation included.
+    pub pairs_evaluated: usize,
+    pub pairs_kept: usize,
+}
+
+/// What a run found besides the rows: the figures for the summary.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Summary {
+    pub frames: usize,
+    pub frame_pairs_searched: usize,
+    pub model_calls: usize,
+    pub window_calls: usize,
+    pub refinement_calls: usize,
+    pub propagation_calls: usize,
+    pub overlapping: usize,
+    pub kept: usize,
+    pub kept_by_window: usize,
+    pub kept_by_propagation: usize,
+    /// Dropped: metric translation under the minimum (or no baseline at all).
+    pub near_duplicates: usize,
+    /// Kept without any metric scale (translation unknown), never silently dropped.
+    pub unscaled: usize,
+    pub refined: usize,
+    /// Mean increase of μ over the refined pairs.
+    pub mean_mu_gain_from_refinement: f64,
+    /// Frame pairs with at least one kept view pair (edges of the frame graph).
+    pub frame_pairs_kept: usize,
+}
+
+/// A video's results, ready for `Store::commit`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mined {
+    pub frames: Vec<FrameRow>,
+    pub pairs: Vec<PairRow>,
+    pub frame_pairs: Vec<FramePairRow>,
+    pub summary: Summary,
+}
+
+pub struct Miner {
+    config: MineConfig,
+    specs: Vec<ViewSpec>,
+    model: Box<dyn PairModel>,
+    depth: Option<Box<dyn DepthModel>>,
+    tau: f64,
+}
+
+/// One kept view pair while the run is in progress.
+struct Kept {
+    t: usize,
+    u: usize,
+    view_a: usize,
+    view_b: usize,
+    initial: (ViewSpec, ViewSpec),
+    refined: (ViewSpec, ViewSpec),
+    estimate: PairEstimate,
+    /// μ before refinement.
+    initial_mu: f64,
+    translation_m: Option<Vector3<f64>>,
+    sigma: Option<f64>,
+    source: ScaleSource,
+    found_by: FoundBy,
+}
+
+impl Miner {
+    pub fn new(config: MineConfig) -> Result<Self, MineError> {
+        config.validate()?;
+        let device: Device = config.device.parse()?;
+        let model = huginn_pair::spec::load_pair_model(&config.model, device)?;
+        let depth = config
+            .depth_model
+            .as_deref()
+            .map(|s| huginn_pair::spec::load_depth_model(s, device))
+            .transpose()?;
+        Ok(Self::with_models(config, model, depth))
+    }
+
+    /// With models built by the caller (tests use a depth oracle here).
+    pub fn with_models(config: MineConfig, model: Box<dyn PairModel>, depth: Option<Box<dyn DepthModel>>) -> Self {
+        let tau = config.threshold.unwrap_or_else(|| model.threshold());
+        Self {
+            specs: config.view_specs(),
+            config,
+            model,
+            depth,
+            tau,
+        }
+    }
+
+    pub fn config(&self) -> &MineConfig {
+        &self.config
+    }
+
+    pub fn model_name(&self) -> String {
+        self.model.name()
+    }
+
+    fn passes(&self, e: &PairEstimate) -> bool {
+        e.pose.is_some() && e.confidence >= self.tau
+    }
+
+    /// Mines one video. `progress` is called after each sampled frame and at the end.
+    pub fn mine(&mut self, video: &Path, mut progress: impl FnMut(&Progress)) -> Result<Mined, MineError> {
+        self.model.clear_cache();
+        let reader = VideoReader::open(video)?;
+        let (pw, ph) = (reader.info().panorama.width, reader.info().panorama.height);
+        let (ww, wh) = if pw > self.config.working_width {
+            (self.config.working_width, self.config.working_width / 2)
+        } else {
+            (pw, ph)
+        };
+        let mut frames = Frames::new(self.config.window, self.specs.len(), self.config.propagation.enabled)?;
+        let mut frame_rows = Vec::new();
+        let mut signatures: Vec<Vec<f32>> = Vec::new();
+        let mut kept: Vec<Kept> = Vec::new();
+        let mut summary = Summary::default();
+        let mut counters = Progress::default();
+        for (u, frame) in reader.sample(self.config.rate_fps)?.enumerate() {
+            let frame = frame?;
+            let pano = if frame.image.dimensions() == (ww, wh) {
+                frame.image
+            } else {
+                image::imageops::resize(&frame.image, ww, wh, image::imageops::FilterType::Triangle)
+            };
+            signatures.push(search::column_signature(
+                pano.as_raw(),
+                ww as usize,
+                wh as usize,
+                360,
+                30.0,
+            ));
+            frame_rows.push(FrameRow {
+                index: frame.index as u32,
+                time_s: frame.time_s,
+                width: pw,
+                height: ph,
+            });
+            frames.push(u, pano)?;
+            counters.frames_decoded += 1;
+            for (t, u) in search::pairs_ending_at(u, self.config.window) {
+                summary.frame_pairs_searched += 1;
+                let found = self.search_frame_pair(&mut frames, &signatures, t, u, FoundBy::Window, &mut summary)?;
+                counters.pairs_kept += found.len();
+                kept.extend(found);
+            }
+            counters.pairs_evaluated = summary.model_calls;
+            progress(&counters);
+        }
+
+        if self.config.propagation.enabled {
+            let mut edges: BTreeSet<(usize, usize)> = kept.iter().map(|k| (k.t, k.u)).collect();
+            let mut tried: BTreeSet<(usize, usize)> = BTreeSet::new();
+            'rounds: loop {
+                let candidates = search::propagation_candidates(&edges, &tried, self.config.window);
+                if candidates.is_empty() {
+                    break;
+                }
+                let mut new_edges = false;
+                for (t, u) in candidates {
+                    if summary.propagation_calls >= self.config.propagation.budget_calls {
+                        break 'rounds;
+                    }
+                    tried.insert((t, u));
+                    summary.frame_pairs_searched += 1;
+                    let found =
+                        self.search_frame_pair(&mut frames, &signatures, t, u, FoundBy::Propagation, &mut summary)?;
+                    if !found.is_empty() {
+                        edges.insert((t, u));
+                        new_edges = true;
+                    }
+                    counters.pairs_kept += found.len();
+                    kept.extend(found);
+                    counters.pairs_evaluated = summary.model_calls;
+                    progress(&counters);
+                }
+                // Stop when a whole round adds no edge.
+                if !new_edges {
+                    break;
+                }
+            }
+        }
+        summary.frames = frame_rows.len();
+        summary.kept = kept.len();
+        summary.kept_by_window = kept.iter().filter(|k| k.found_by == FoundBy::Window).count();
+        summary.kept_by_propagation = kept.len() - summary.kept_by_window;
+        summary.unscaled = kept.iter().filter(|k| k.source == ScaleSource::None).count();
+        summary.frame_pairs_kept = kept.iter().map(|k| (k.t, k.u)).collect::<BTreeSet<_>>().len();
+        counters.pairs_evaluated = summary.model_calls;
+        progress(&counters);
+        Ok(self.rows(frame_rows, kept, summary))
+    }
+
+    /// Evaluates the view combinations of frames t < u, refines, scales and filters.
+    fn search_frame_pair(
+        &mut self,
+        frames: &mut Frames,
+        signatures: &[Vec<f32>],
+        t: usize,
+        u: usize,
+        found_by: FoundBy,
+        summary: &mut Summary,
+    ) -> Result<Vec<Kept>, MineError> {
+        let combinations = match self.config.search {
+            SearchMode::Exhaustive => search::all_combinations(self.specs.len()),
+            SearchMode::Prefilter => {
+                let (heading, _) = search::relative_heading(&signatures[t], &signatures[u]);
+                search::aligned_combinations(&self.config.yaws_deg, heading, self.config.prefilter_keep)
+            }
+        };
+        let mut views = Vec::with_capacity(combinations.len());
+        for &(i, j) in &combinations {
+            views.push((frames.view(t, &self.specs[i])?, frames.view(u, &self.specs[j])?));
+        }
+        let pairs: Vec<(&View, &View)> = views.iter().map(|(a, b)| (a, b)).collect();
+        let estimates = self.model.estimate_batch(&pairs)?;
+        summary.model_calls += estimates.len();
+        match found_by {
+            FoundBy::Window => summary.window_calls += estimates.len(),
+            FoundBy::Propagation => summary.propagation_calls += estimates.len(),
+        }
+        let mut out = Vec::new();
+        for ((i, j), estimate) in combinations.into_iter().zip(estimates) {
+            if !self.passes(&estimate) {
+                continue;
+            }
+            summary.overlapping += 1;
+            let initial = (self.specs[i], self.specs[j]);
+            let initial_mu = estimate.confidence;
+            let (refined, estimate, calls) = self.refine(frames, t, u, initial, estimate)?;
+            summary.model_calls += calls;
+            match found_by {
+                FoundBy::Window => summary.refinement_calls += calls,
+                FoundBy::Propagation => summary.propagation_calls += calls,
+            }
+            let view_a = frames.view(t, &refined.0)?;
+            let floor = FloorFit {
+                camera_height_m: self.config.camera_height_m,
+                ..FloorFit::default()
+            };
+            let scale = huginn_pair::scale::fit_scale(&estimate, &view_a, self.depth.as_deref_mut(), &floor)?;
+            let translation = estimate.pose.and_then(|p| p.translation);
+            let (translation_m, sigma, source) = match (translation, scale) {
+                (Some(t), Some(s)) => (
+                    Some(t * s.sigma),
+                    Some(s.sigma),
+                    match s.source {
+                        CoreScaleSource::DepthModel => ScaleSource::DepthModel,
+                        CoreScaleSource::CameraHeight => ScaleSource::CameraHeight,
+                    },
+                ),
+                _ => (None, None, ScaleSource::None),
+            };
+            // No baseline at all (a pure rotation) or a metric one under the minimum: the pair
+            // teaches a view-synthesis model nothing.
+            let too_close =
+                translation.is_none() || translation_m.is_some_and(|t| t.norm() < self.config.min_translation_m);
+            if too_close {
+                summary.near_duplicates += 1;
+                continue;
+            }
+            out.push(Kept {
+                t,
+                u,
+                view_a: i,
+                view_b: j,
+                initial,
+                refined,
+                estimate,
+                initial_mu,
+                translation_m,
+                sigma,
+                source,
+                found_by,
+            });
+        }
+        Ok(out)
+    }
+
+    /// Maximises μ over yaw and pitch of both views within the call budget: first turn b
+    /// towards a's content using the estimated rotation, then a coordinate search whose step
+    /// halves when no move improves μ. Returns the best views, their estimate and the calls.
+    fn refine(
+        &mut self,
+        frames: &mut Frames,
+        t: usize,
+        u: usize,
+        start: (ViewSpec, ViewSpec),
+        first: PairEstimate,
+    ) -> Result<((ViewSpec, ViewSpec), PairEstimate, usize), MineError> {
+        let budget = if self.config.refine.enabled {
+            self.config.refine.max_calls
+        } else {
+            0
+        };
+        let (mut best_specs, mut best, mut calls) = (start, first, 0usize);
+        let clamp_pitch = |p: f64| p.clamp(-60.0, 60.0);
+        let mut candidates: Vec<(ViewSpec, ViewSpec)> = Vec::new();
+        if let Some(pose) = best.pose {
+            let (yaw, pitch) = search::turn_towards(&start.1, &pose.rotation);
+            let mut b = start.1;
+            (b.yaw_deg, b.pitch_deg) = (yaw, clamp_pitch(pitch));
+            if search::wrap_deg(b.yaw_deg - start.1.yaw_deg).abs() > 1.0
+                || (b.pitch_deg - start.1.pitch_deg).abs() > 1.0
+            {
+                candidates.push((start.0, b));
+            }
+        }
+        let mut step = self.config.refine.step_deg;
+        let mut axis = 0usize;
+        let mut since_improvement = 0usize;
+        while calls < budget {
+            let (a, b) = match candidates.pop() {
+                Some(c) => c,
+                None => {
+                    // Coordinate search: yaw b, pitch b, yaw a, pitch a, each ±step.
+                    let (mut a, mut b) = best_specs;
+                    let sign = if axis.is_multiple_of(2) { 1.0 } else { -1.0 };
+                    match (axis / 2) % 4 {
+                        0 => b.yaw_deg = search::wrap_deg(b.yaw_deg + sign * step),
+                        1 => b.pitch_deg = clamp_pitch(b.pitch_deg + sign * step),
+                        2 => a.yaw_deg = search::wrap_deg(a.yaw_deg + sign * step),
+                        _ => a.pitch_deg = clamp_pitch(a.pitch_deg + sign * step),
+                    }
+                    axis += 1;
+                    since_improvement += 1;
+                    if since_improvement >= 8 {
+                        step /= 2.0;
+                        since_improvement = 0;
+                    }
+                    (a, b)
+                }
+            };
+            let (va, vb) = (frames.view(t, &a)?, frames.view(u, &b)?);
+            let e = self.model.estimate(&va, &vb)?;
+            calls += 1;
+            if self.passes(&e) && e.confidence > best.confidence {
+                best_specs = (a, b);
+                best = e;
+                since_improvement = 0;
+            }
+        }
+        Ok((best_specs, best, calls))
+    }
+
+    fn rows(&self, frames: Vec<FrameRow>, kept: Vec<Kept>, mut summary: Summary) -> Mined {
+        let angles = |s: &ViewSpec| Angles {
+            yaw_deg: s.yaw_deg,
+            pitch_deg: s.pitch_deg,
+        };
+        let model_name = self.model.name();
+        let mut gains = Vec::new();
+        let mut by_frames: BTreeMap<(usize, usize), Vec<&Kept>> = BTreeMap::new();
+        for k in &kept {
+            by_frames.entry((k.t, k.u)).or_default().push(k);
+        }
+        let pairs: Vec<PairRow> = kept
+            .iter()
+            .map(|k| {
+                let refined = k.refined != k.initial;
+                if refined {
+                    gains.push(k.estimate.confidence - k.initial_mu);
+                }
+                let pose = k.estimate.pose.expect("kept pairs have a pose");
+                PairRow {
+                    frame_a: frames[k.t].index,
+                    frame_b: frames[k.u].index,
+                    view_a: k.view_a as u16,
+                    view_b: k.view_b as u16,
+                    time_a_s: frames[k.t].time_s,
+                    time_b_s: frames[k.u].time_s,
+                    a: angles(&k.refined.0),
+                    b: angles(&k.refined.1),
+                    initial_a: angles(&k.initial.0),
+                    initial_b: angles(&k.initial.1),
+                    fov_deg: k.refined.0.fov_deg,
+                    size_px: k.refined.0.width,
+                    mu: k.estimate.confidence,
+                    rotation: Quaternion::from_rotation(&pose.rotation),
+                    translation_m: k.translation_m.map(Into::into),
+                    sigma: k.sigma,
+                    scale_source: k.source,
+                    found_by: k.found_by,
+                    refined,
+                    model_name: model_name.clone(),
+                    model_version: env!("CARGO_PKG_VERSION").into(),
+                }
+            })
+            .collect();
+        summary.refined = gains.len();
+        summary.mean_mu_gain_from_refinement = if gains.is_empty() {
+            0.0
+        } else {
+            gains.iter().sum::<f64>() / gains.len() as f64
+        };
+        let frame_pairs = by_frames
+            .iter()
+            .map(|(&(t, u), list)| frame_pair(frames[t].index, frames[u].index, list))
+            .collect();
+        Mined {
+            frames,
+            pairs,
+            frame_pairs,
+            summary,
+        }
+    }
+}
+
+/// The panorama-to-panorama pose of a frame pair from its view pairs. A view pair's
+/// `x_b = R·x_a + t` becomes, in the panoramas' frames (`x_p = P·x_camera`),
+/// `x_pu = (P_b·R·P_aᵀ)·x_pt + P_b·t`. Rotations are averaged as μ-weighted quaternions,
+/// metric translations as a μ-weighted mean.
+fn frame_pair(frame_a: u32, frame_b: u32, list: &[&Kept]) -> FramePairRow {
+    let mut q_sum = nalgebra::Vector4::zeros();
+    let mut reference: Option<UnitQuaternion<f64>> = None;
+    let (mut t_sum, mut t_weight, mut sigma_sum) = (Vector3::zeros(), 0.0, 0.0);
+    let mut source = ScaleSource::None;
+    for k in list {
+        let pose = k.estimate.pose.expect("kept pairs have a pose");
+        let (pa, pb) = (k.refined.0.pano_from_camera(), k.refined.1.pano_from_camera());
+        let r: Rotation3<f64> = pb * pose.rotation * pa.inverse();
+        let q = UnitQuaternion::from_rotation_matrix(&r);
+        let q = match reference {
+            Some(first) if first.coords.dot(&q.coords) < 0.0 => UnitQuaternion::new_unchecked(-q.into_inner()),
+            None => {
+                reference = Some(q);
+                q
+            }
+            _ => q,
+        };
+        let w = k.estimate.confidence.max(1e-9);
+        q_sum += q.coords * w;
+        if let (Some(t), Some(s)) = (k.translation_m, k.sigma) {
+            t_sum += (pb * t) * w;
+            sigma_sum += s * w;
+            t_weight += w;
+            source = k.source;
+        }
+    }
+    let mean = UnitQuaternion::from_quaternion(nalgebra::Quaternion::from(q_sum));
+    FramePairRow {
+        frame_a,
+        frame_b,
+        rotation: Quaternion::from_rotation(&mean.to_rotation_matrix()),
+        translation_m: (t_weight > 0.0).then(|| (t_sum / t_weight).into()),
+        sigma: (t_weight > 0.0).then(|| sigma_sum / t_weight),
+        scale_source: source,
+        view_pairs: list.len() as u32,
+    }
+}

@@ -1,0 +1,235 @@
+//! The pipeline on synthetic videos, measured against their truth.
+
+use huginn_mine::eval::{Report, evaluate};
+use huginn_mine::{MineConfig, Mined, Miner, SearchMode};
+use huginn_pair::{DepthMap, DepthModel, PairError, View};
+use huginn_store::StoredPair;
+use huginn_synth::{SceneKind, SynthConfig, Truth};
+use std::collections::BTreeSet;
+use std::path::Path;
+
+/// A video rendered at 2 fps (the pipeline samples 1 fps), 2048 wide.
+fn synth(dir: &Path, kind: SceneKind, seed: u64, seconds: f64) -> Truth {
+    huginn_synth::synthesize(
+        &SynthConfig {
+            kind,
+            seed,
+            seconds,
+            fps: 2,
+            width: 2048,
+            ..SynthConfig::default()
+        },
+        dir,
+        |_, _| {},
+    )
+    .unwrap()
+}
+
+fn evaluate_mined(truth: &Truth, config: &MineConfig, mined: &Mined) -> Report {
+    let stored: Vec<StoredPair> = mined.pairs.iter().map(StoredPair::from).collect();
+    let times: Vec<f64> = mined.frames.iter().map(|f| f.time_s).collect();
+    evaluate(truth, config, &times, &stored, Some(mined.summary.model_calls as f64))
+}
+
+fn mine(dir: &Path, config: &MineConfig, depth: Option<Box<dyn DepthModel>>) -> Mined {
+    let model = huginn_pair::spec::load_pair_model(&config.model, huginn_pair::onnx::Device::Cpu).unwrap();
+    let mut miner = Miner::with_models(config.clone(), model, depth);
+    let mut last = None;
+    let mined = miner.mine(&dir.join("video.mp4"), |p| last = Some(*p)).unwrap();
+    let last = last.expect("progress was reported");
+    assert_eq!(last.frames_decoded, mined.frames.len());
+    assert_eq!(last.pairs_kept, mined.pairs.len());
+    mined
+}
+
+/// A depth model that reads the synthetic truth: test-only, to check the depth-model path.
+struct TruthDepth(Truth, Vec<f64>);
+
+impl DepthModel for TruthDepth {
+    fn name(&self) -> String {
+        "truth-depth-oracle (test only)".into()
+    }
+    fn depth(&mut self, view: &View) -> Result<DepthMap, PairError> {
+        let frame = self.0.frame_nearest(self.1[view.key.source as usize]);
+        Ok(DepthMap {
+            width: view.spec.width,
+            height: view.spec.height,
+            metres: self.0.depth_view(frame, &view.spec),
+        })
+    }
+}
+
+/// The default pipeline (prefilter, refinement, camera-height scale) on every scene kind.
+#[test]
+fn mining_synthetic_scenes_meets_the_goals() {
+    let mut rows = Vec::new();
+    for kind in [SceneKind::Street, SceneKind::Room, SceneKind::Loop] {
+        let dir = tempfile::tempdir().unwrap();
+        let truth = synth(dir.path(), kind, 3, 7.0);
+        let config = MineConfig {
+            refine: huginn_mine::config::RefineConfig {
+                max_calls: 2,
+                ..Default::default()
+            },
+            ..MineConfig::default()
+        };
+        let mined = mine(dir.path(), &config, None);
+        let r = evaluate_mined(&truth, &config, &mined);
+        eprintln!("{}: {:?}\n   {:?}", kind.name(), mined.summary, r);
+        assert!(r.stored_pairs >= 10, "{}: {r:?}", kind.name());
+        rows.push(r);
+        // Every stored pair is complete and its scale source is explicit.
+        for p in &mined.pairs {
+            assert_eq!(
+                p.translation_m.is_some(),
+                p.scale_source != huginn_store::ScaleSource::None
+            );
+        }
+        assert_eq!(
+            mined.summary.unscaled,
+            mined.pairs.iter().filter(|p| p.translation_m.is_none()).count()
+        );
+        assert!(!mined.frame_pairs.is_empty());
+    }
+    let all = |f: fn(&Report) -> Option<f64>| {
+        let mut v: Vec<f64> = rows.iter().filter_map(f).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let precision = rows.iter().map(|r| r.correct_pairs).sum::<usize>() as f64
+        / rows.iter().map(|r| r.stored_pairs).sum::<usize>() as f64;
+    let rotation = all(|r| r.median_rotation_error_deg);
+    let direction = all(|r| r.median_direction_error_deg);
+    eprintln!("precision {precision:.3}, median rotation {rotation:.2}°, median direction {direction:.2}°");
+    assert!(precision >= 0.95, "precision {precision:.3}");
+    assert!(rotation <= 0.5, "rotation {rotation:.2}°");
+    assert!(direction <= 3.0, "direction {direction:.2}°");
+}
+
+/// The prefilter spends a quarter of exhaustive mode's window calls; it keeps the frame
+/// pairs exhaustive mode keeps (the frame graph), and most of its view pairs.
+#[test]
+fn prefilter_against_exhaustive() {
+    let dir = tempfile::tempdir().unwrap();
+    synth(dir.path(), SceneKind::Street, 5, 8.0);
+    let base = MineConfig {
+        refine: huginn_mine::config::RefineConfig {
+            enabled: false,
+            ..Default::default()
+        },
+        propagation: huginn_mine::config::PropagationConfig {
+            enabled: false,
+            ..Default::default()
+        },
+        ..MineConfig::default()
+    };
+    let exhaustive = mine(
+        dir.path(),
+        &MineConfig {
+            search: SearchMode::Exhaustive,
+            ..base.clone()
+        },
+        None,
+    );
+    let prefilter = mine(dir.path(), &base, None);
+    let edges = |m: &Mined| m.pairs.iter().map(|p| (p.frame_a, p.frame_b)).collect::<BTreeSet<_>>();
+    let keys = |m: &Mined| {
+        m.pairs
+            .iter()
+            .map(|p| (p.frame_a, p.frame_b, p.view_a, p.view_b))
+            .collect::<BTreeSet<_>>()
+    };
+    let calls = prefilter.summary.model_calls as f64 / exhaustive.summary.model_calls as f64;
+    let frame_pairs =
+        edges(&exhaustive).intersection(&edges(&prefilter)).count() as f64 / edges(&exhaustive).len() as f64;
+    let view_pairs = keys(&exhaustive).intersection(&keys(&prefilter)).count() as f64 / keys(&exhaustive).len() as f64;
+    eprintln!(
+        "prefilter: {:.3} of the calls; keeps {:.3} of exhaustive's frame pairs and {:.3} of its view pairs ({} of {})",
+        calls,
+        frame_pairs,
+        view_pairs,
+        prefilter.pairs.len(),
+        exhaustive.pairs.len()
+    );
+    assert!(calls <= 0.25 + 1e-9, "call ratio {calls}");
+    assert!(frame_pairs >= 0.95, "frame pairs kept {frame_pairs:.3}");
+}
+
+/// Metric scale with a depth model (the truth, test-only) within 3%.
+#[test]
+fn depth_model_scale() {
+    let dir = tempfile::tempdir().unwrap();
+    let truth = synth(dir.path(), SceneKind::Street, 4, 6.0);
+    let config = MineConfig {
+        refine: huginn_mine::config::RefineConfig {
+            enabled: false,
+            ..Default::default()
+        },
+        propagation: huginn_mine::config::PropagationConfig {
+            enabled: false,
+            ..Default::default()
+        },
+        ..MineConfig::default()
+    };
+    let times: Vec<f64> = (0..6).map(|k| k as f64).collect();
+    let mined = mine(dir.path(), &config, Some(Box::new(TruthDepth(truth.clone(), times))));
+    let r = evaluate_mined(&truth, &config, &mined);
+    eprintln!("depth oracle: {r:?}");
+    let scale = r.median_scale_error.expect("scaled pairs");
+    assert!(scale <= 0.03, "depth-model scale error {:.2}%", scale * 100.0);
+    assert!(
+        mined
+            .pairs
+            .iter()
+            .all(|p| p.scale_source == huginn_store::ScaleSource::DepthModel)
+    );
+}
+
+/// Propagation finds pairs beyond a short window on the loop scene, within its budget.
+#[test]
+fn propagation_on_the_loop() {
+    let dir = tempfile::tempdir().unwrap();
+    let truth = synth(dir.path(), SceneKind::Loop, 4, 10.0);
+    let config = MineConfig {
+        window: 3,
+        refine: huginn_mine::config::RefineConfig {
+            enabled: false,
+            ..Default::default()
+        },
+        ..MineConfig::default()
+    };
+    let mined = mine(dir.path(), &config, None);
+    let r = evaluate_mined(&truth, &config, &mined);
+    let window_only = mine(
+        dir.path(),
+        &MineConfig {
+            propagation: huginn_mine::config::PropagationConfig {
+                enabled: false,
+                ..Default::default()
+            },
+            ..config.clone()
+        },
+        None,
+    );
+    eprintln!(
+        "loop, window 3: {:?}\n   {r:?}\n   window alone: {} pairs",
+        mined.summary,
+        window_only.pairs.len()
+    );
+    let beyond = mined
+        .pairs
+        .iter()
+        .filter(|p| p.found_by == huginn_store::FoundBy::Propagation)
+        .collect::<Vec<_>>();
+    assert!(!beyond.is_empty(), "{:?}", mined.summary);
+    assert_eq!(window_only.pairs.len(), mined.summary.kept_by_window);
+    // 1 fps: frames 3 or more samples apart are 3 s or more apart.
+    for p in &beyond {
+        assert!(
+            p.time_b_s - p.time_a_s >= 2.99,
+            "a propagated pair inside the window: {p:?}"
+        );
+    }
+    assert!(mined.summary.propagation_calls <= config.propagation.budget_calls + config.prefilter_keep);
+    assert!(r.precision >= 0.8, "{r:?}");
+}

@@ -1,0 +1,289 @@
+//! `huginn mine` and `huginn eval`: the whole pipeline in one process, into the same schema
+//! the cluster writes (embedded SQLite by default), and its measurement against synthetic
+//! truth.
+
+use crate::block_on;
+use anyhow::{Context, bail};
+use clap::Args;
+use huginn_mine::{MineConfig, Mined, Miner, SearchMode};
+use huginn_store::{NewJob, NewVideo, Outcome, Store, VideoResults};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Args)]
+pub struct MineArgs {
+    /// 360° videos to mine.
+    #[arg(required = true)]
+    pub videos: Vec<PathBuf>,
+    /// postgres://… or sqlite:PATH.
+    #[arg(long, env = "HUGINN_DATABASE_URL", default_value = crate::DEFAULT_DB)]
+    pub db: String,
+    /// A TOML file with any of the mining parameters (see `huginn mine --print-config`).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Overrides: frames per second sampled.
+    #[arg(long)]
+    pub rate: Option<f64>,
+    /// Overrides: the window L in sampled frames.
+    #[arg(long)]
+    pub window: Option<usize>,
+    /// Overrides: every view combination (the baseline) instead of the prefilter.
+    #[arg(long)]
+    pub exhaustive: bool,
+    /// Overrides: the pair model (sift, dust3r:…).
+    #[arg(long)]
+    pub model: Option<String>,
+    /// Overrides: a metric depth model (depth-anything:…).
+    #[arg(long)]
+    pub depth: Option<String>,
+    /// Overrides: the view size in pixels.
+    #[arg(long)]
+    pub size: Option<u32>,
+    /// Print the effective configuration as TOML and exit.
+    #[arg(long)]
+    pub print_config: bool,
+}
+
+impl MineArgs {
+    pub fn config(&self) -> anyhow::Result<MineConfig> {
+        let mut c = match &self.config {
+            Some(path) => MineConfig::load(path)?,
+            None => MineConfig::default(),
+        };
+        if let Some(r) = self.rate {
+            c.rate_fps = r;
+        }
+        if let Some(w) = self.window {
+            c.window = w;
+        }
+        if self.exhaustive {
+            c.search = SearchMode::Exhaustive;
+        }
+        if let Some(m) = &self.model {
+            c.model = m.clone();
+        }
+        if let Some(d) = &self.depth {
+            c.depth_model = Some(d.clone());
+        }
+        if let Some(s) = self.size {
+            c.size_px = s;
+        }
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+/// The video's id in the store: its file name, which is what analysts see.
+pub fn video_id(path: &Path) -> String {
+    path.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| path.display().to_string())
+}
+
+pub fn mine(args: &MineArgs) -> anyhow::Result<()> {
+    let config = args.config()?;
+    if args.print_config {
+        print!("{}", toml::to_string(&config)?);
+        return Ok(());
+    }
+    for v in &args.videos {
+        if !v.is_file() {
+            bail!("{}: no such video file", v.display());
+        }
+    }
+    let mut miner = Miner::new(config.clone())?;
+    let totals = mine_videos(&mut miner, &args.videos, &args.db, true)?;
+    println!("{totals}");
+    Ok(())
+}
+
+/// Mines each video and commits it; returns a printable summary.
+pub fn mine_videos(miner: &mut Miner, videos: &[PathBuf], db: &str, show_progress: bool) -> anyhow::Result<String> {
+    let config = miner.config().clone();
+    let store = block_on(async {
+        let store = Store::connect(db).await.with_context(|| format!("opening {db}"))?;
+        store.migrate().await?;
+        anyhow::Ok(store)
+    })??;
+    let parameter_set_id = block_on(store.parameter_set(&serde_json::json!({
+        "mine": config.parameters(),
+        "model": miner.model_name(),
+        "huginn": env!("CARGO_PKG_VERSION"),
+    })))??;
+    let bars = MultiProgress::new();
+    if !show_progress {
+        bars.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut lines = Vec::new();
+    for path in videos {
+        let id = video_id(path);
+        let reader = huginn_media::VideoReader::open(path)?;
+        let info = reader.info().clone();
+        drop(reader);
+        let expected = info
+            .duration_s
+            .map(|d| (d * config.rate_fps).ceil() as u64)
+            .unwrap_or(0);
+        let bar = bars.add(ProgressBar::new(expected.max(1)));
+        bar.set_style(
+            ProgressStyle::with_template("{prefix:.bold} [{bar:30}] {pos}/{len} frames  {msg}")
+                .expect("template")
+                .progress_chars("=> "),
+        );
+        bar.set_prefix(id.clone());
+        let lease = block_on(async {
+            let job = store
+                .create_job(&NewJob {
+                    idempotency_key: None,
+                    parameter_set_id,
+                    priority: 0,
+                })
+                .await?;
+            store
+                .add_videos(
+                    job,
+                    &[NewVideo {
+                        id: id.clone(),
+                        source_uri: format!("file://{}", std::fs::canonicalize(path)?.display()),
+                        duration_s: info.duration_s,
+                        width: Some(info.panorama.width as i32),
+                        height: Some(info.panorama.height as i32),
+                        fps: info.frame_rate,
+                        metadata: serde_json::json!({}),
+                        projection: Some("equirectangular".into()),
+                        ..NewVideo::default()
+                    }],
+                )
+                .await?;
+            anyhow::Ok(store.lease(&id, "huginn-mine").await?)
+        })??;
+        let result = miner.mine(path, |p| {
+            bar.set_position(p.frames_decoded as u64);
+            bar.set_message(format!("{} pairs evaluated, {} kept", p.pairs_evaluated, p.pairs_kept));
+        });
+        let mined: Mined = match result {
+            Ok(m) => m,
+            Err(e) => {
+                let message = e.to_string();
+                block_on(store.finish_attempt(&lease, Outcome::Failed, Some(&message)))??;
+                bar.abandon_with_message("failed");
+                return Err(e).with_context(|| format!("mining {}", path.display()));
+            }
+        };
+        bar.finish();
+        let summary = serde_json::to_value(&mined.summary)?;
+        let results = VideoResults {
+            parameter_set_id,
+            frames: mined.frames,
+            pairs: mined.pairs,
+            frame_pairs: mined.frame_pairs,
+            summary,
+        };
+        block_on(async {
+            store.commit(&lease, &results).await?;
+            store.finish_attempt(&lease, Outcome::Completed, None).await?;
+            anyhow::Ok(())
+        })??;
+        let s = &mined.summary;
+        lines.push(format!(
+            "{id}: {} frames, {} model calls ({} window, {} refinement, {} propagation), {} pairs kept \
+             ({} by propagation) over {} frame pairs, {} without a metric scale, {} near-duplicates dropped",
+            s.frames,
+            s.model_calls,
+            s.window_calls,
+            s.refinement_calls,
+            s.propagation_calls,
+            s.kept,
+            s.kept_by_propagation,
+            s.frame_pairs_kept,
+            s.unscaled,
+            s.near_duplicates
+        ));
+    }
+    lines.push(format!("stored in {db}"));
+    Ok(lines.join("\n"))
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// A synthetic video's truth.json (from `huginn synth` or `huginn demo`).
+    #[arg(long)]
+    pub truth: PathBuf,
+    /// The database `huginn mine` wrote to.
+    #[arg(long, env = "HUGINN_DATABASE_URL", default_value = crate::DEFAULT_DB)]
+    pub db: String,
+    /// The video's id in the store (default: the truth's video file name).
+    #[arg(long)]
+    pub video: Option<String>,
+    /// The mining config used (for the window and views); default: the defaults.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
+    let report = evaluate(args)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", format_report(&report));
+    }
+    Ok(())
+}
+
+pub fn evaluate(args: &EvalArgs) -> anyhow::Result<huginn_mine::eval::Report> {
+    let truth = huginn_synth::Truth::load(&args.truth)?;
+    let config = match &args.config {
+        Some(p) => MineConfig::load(p)?,
+        None => MineConfig::default(),
+    };
+    let id = args
+        .video
+        .clone()
+        .unwrap_or_else(|| video_id(Path::new(&truth.video.file)));
+    let (pairs, summary, times) = block_on(async {
+        let store = Store::connect(&args.db)
+            .await
+            .with_context(|| format!("opening {}", args.db))?;
+        let pairs = store.stored_pairs(&id).await?;
+        let summary = store.summary(&id).await?;
+        let times = store.frame_times(&id).await?;
+        anyhow::Ok((pairs, summary, times))
+    })??;
+    if times.is_empty() {
+        bail!("{}: video {id} has no mined frames (run huginn mine first)", args.db);
+    }
+    let calls = summary.as_ref().and_then(|s| s["model_calls"].as_f64());
+    Ok(huginn_mine::eval::evaluate(&truth, &config, &times, &pairs, calls))
+}
+
+pub fn format_report(r: &huginn_mine::eval::Report) -> String {
+    let opt = |v: Option<f64>, unit: &str, scale: f64| {
+        v.map(|v| format!("{:.2}{unit}", v * scale))
+            .unwrap_or_else(|| "–".into())
+    };
+    format!(
+        "pairs stored              {}\n\
+         precision                 {:.3}  ({} of them truly overlap)\n\
+         recall                    {:.3}  ({} of {} true window pairs)\n\
+         rotation error (median)   {}\n\
+         direction error (median)  {}\n\
+         metric scale error (med.) {}  ({} pairs with a scale)\n\
+         found by propagation      {}\n\
+         model calls per kept pair {}\n",
+        r.stored_pairs,
+        r.precision,
+        r.correct_pairs,
+        r.recall,
+        r.true_pairs_found,
+        r.true_pairs,
+        opt(r.median_rotation_error_deg, "°", 1.0),
+        opt(r.median_direction_error_deg, "°", 1.0),
+        opt(r.median_scale_error, "%", 100.0),
+        r.scaled_pairs,
+        r.propagated_pairs,
+        opt(r.model_calls_per_kept_pair, "", 1.0),
+    )
+}
