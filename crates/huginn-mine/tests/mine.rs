@@ -233,3 +233,85 @@ fn propagation_on_the_loop() {
     assert!(mined.summary.propagation_calls <= config.propagation.budget_calls + config.prefilter_keep);
     assert!(r.precision >= 0.8, "{r:?}");
 }
+
+/// The real tunnel video at 5 fps: rotations compose around triangles of frames, and the
+/// camera moves along the tunnel (the panorama's yaw-0/180 axis).
+#[test]
+fn tunnel_rotations_compose_and_translations_run_along_the_tunnel() {
+    use nalgebra::{Quaternion as Q, UnitQuaternion, Vector3};
+    let video = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/media/lhc_tunnel_pano.webm");
+    let video = std::env::var_os("HUGINN_SHARED")
+        .map(|s| Path::new(&s).join("media/lhc_tunnel_pano.webm"))
+        .unwrap_or(video);
+    let config = MineConfig {
+        rate_fps: 5.0,
+        window: 6,
+        refine: huginn_mine::config::RefineConfig {
+            enabled: false,
+            ..Default::default()
+        },
+        propagation: huginn_mine::config::PropagationConfig {
+            enabled: false,
+            ..Default::default()
+        },
+        ..MineConfig::default()
+    };
+    let model = huginn_pair::spec::load_pair_model("sift", huginn_pair::onnx::Device::Cpu).unwrap();
+    let mut miner = Miner::with_models(config, model, None);
+    let mined = miner.mine(&video, |_| {}).unwrap();
+    assert!(mined.frames.len() >= 36, "{} frames at 5 fps", mined.frames.len());
+    let rotation = |a: u32, b: u32| {
+        mined
+            .frame_pairs
+            .iter()
+            .find(|f| f.frame_a == a && f.frame_b == b)
+            .map(|f| UnitQuaternion::from_quaternion(Q::new(f.rotation.w, f.rotation.x, f.rotation.y, f.rotation.z)))
+    };
+    let mut cycle_errors = Vec::new();
+    for ab in &mined.frame_pairs {
+        for bc in mined.frame_pairs.iter().filter(|f| f.frame_a == ab.frame_b) {
+            if let (Some(r_ab), Some(r_bc), Some(r_ac)) = (
+                rotation(ab.frame_a, ab.frame_b),
+                rotation(bc.frame_a, bc.frame_b),
+                rotation(ab.frame_a, bc.frame_b),
+            ) {
+                cycle_errors.push((r_bc * r_ab * r_ac.inverse()).angle().to_degrees());
+            }
+        }
+    }
+    cycle_errors.sort_by(f64::total_cmp);
+    let median = cycle_errors[cycle_errors.len() / 2];
+    // Along the tunnel: the view pairs' translations in the first panorama's frame.
+    let mut along = Vec::new();
+    for p in &mined.pairs {
+        let spec = huginn_core::ViewSpec::square(p.a.yaw_deg, p.a.pitch_deg, p.fov_deg, p.size_px);
+        if let Some(t) = p.translation_m {
+            let in_pano = spec.pano_from_camera() * Vector3::from(t);
+            along.push(in_pano.z.abs() / in_pano.norm());
+        }
+    }
+    let mut directions: Vec<f64> = mined
+        .frame_pairs
+        .iter()
+        .filter_map(|f| f.translation_m.map(Vector3::from))
+        .map(|t| t.z.abs() / t.norm())
+        .collect();
+    directions.extend(along);
+    directions.sort_by(f64::total_cmp);
+    eprintln!(
+        "tunnel: {} frames, {} view pairs, {} frame pairs, {} triangles, median cycle error {median:.3}°, median |cos| to the tunnel axis {:.3} over {}",
+        mined.frames.len(),
+        mined.pairs.len(),
+        mined.frame_pairs.len(),
+        cycle_errors.len(),
+        directions.get(directions.len() / 2).copied().unwrap_or(f64::NAN),
+        directions.len()
+    );
+    assert!(cycle_errors.len() >= 20, "{} triangles", cycle_errors.len());
+    assert!(median < 1.0, "median cycle error {median:.3}°");
+    assert!(!directions.is_empty());
+    assert!(
+        directions[directions.len() / 2] > 0.9,
+        "translations do not run along the tunnel"
+    );
+}

@@ -356,163 +356,32 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(|| format!("sqlite:{}", args.out.join("huginn.db").display()));
     println!();
-    println!("4. storing the frames and the ground-truth view pairs (the truth oracle) in {db}");
-    let video_id = format!("demo-{}-seed{}", config.kind.name(), config.seed);
-    let stored = block_on(store_truth_pairs(
-        &db, &video_id, &info, &truth, &specs, args.rate, &sampled,
-    ))??;
-    println!(
-        "   {} frames, {} view pairs with ≥ {:.0}% true overlap and ≥ {} m apart, {} frame pairs",
-        stored.frames,
-        stored.pairs,
-        demo_oracle::MIN_OVERLAP * 100.0,
-        demo_oracle::MIN_TRANSLATION_M,
-        stored.frame_pairs
-    );
+    println!("4. mining the video (sift, prefilter, refinement, camera-height scale, propagation) into {db}");
+    let mine_config = huginn_mine::MineConfig {
+        rate_fps: args.rate,
+        ..huginn_mine::MineConfig::default()
+    };
+    let mut miner = huginn_mine::Miner::new(mine_config)?;
+    let summary = mine::mine_videos(&mut miner, std::slice::from_ref(&video), &db, false)?;
+    for line in summary.lines() {
+        println!("   {line}");
+    }
+    println!();
+    println!("5. evaluating the stored pairs against the truth");
+    let report = mine::evaluate(&EvalArgs {
+        truth: args.out.join("truth.json"),
+        db: db.clone(),
+        video: None,
+        config: None,
+        json: false,
+    })?;
+    for line in mine::format_report(&report).lines() {
+        println!("   {line}");
+    }
+    println!();
     println!(
         "   query them: sqlite3 {} 'SELECT * FROM video_summary'",
         args.out.join("huginn.db").display()
     );
-    println!("The pair model, refinement, scale and propagation (`huginn mine`) will replace the oracle.");
     Ok(())
-}
-
-/// The demo's stand-in for the pair model: the synthetic truth itself.
-mod demo_oracle {
-    /// A view pair is kept when at least this share of view a is seen by view b…
-    pub const MIN_OVERLAP: f64 = 0.3;
-    /// …and the cameras are at least this far apart (PIPELINE.md's near-duplicate filter).
-    pub const MIN_TRANSLATION_M: f64 = 0.25;
-    /// Frames further apart than this (in sampled frames) are not paired (PIPELINE.md's L).
-    pub const WINDOW: usize = 20;
-}
-
-/// Commits the sampled frames and every windowed view pair whose true overlap and baseline
-/// pass the oracle's thresholds, through the same fenced commit the cluster uses.
-async fn store_truth_pairs(
-    db: &str,
-    video_id: &str,
-    info: &huginn_media::VideoInfo,
-    truth: &Truth,
-    specs: &[ViewSpec],
-    rate: f64,
-    sampled: &[(u32, f64, huginn_synth::FrameTruth)],
-) -> anyhow::Result<huginn_store::CommitReceipt> {
-    use demo_oracle::*;
-    use huginn_store::*;
-    let store = Store::connect(db).await.with_context(|| format!("opening {db}"))?;
-    store.migrate().await?;
-    let parameters = serde_json::json!({
-        "sampling_rate": rate,
-        "views": specs.iter().map(|s| serde_json::json!({"yaw": s.yaw_deg, "pitch": s.pitch_deg})).collect::<Vec<_>>(),
-        "fov_deg": specs[0].fov_deg,
-        "size_px": specs[0].width,
-        "window": WINDOW,
-        "model": "truth-oracle",
-        "min_overlap": MIN_OVERLAP,
-        "min_translation_m": MIN_TRANSLATION_M,
-    });
-    let parameter_set_id = store.parameter_set(&parameters).await?;
-    let job = store
-        .create_job(&NewJob {
-            idempotency_key: Some(format!("demo:{video_id}")),
-            parameter_set_id,
-            priority: 0,
-        })
-        .await?;
-    store
-        .add_videos(
-            job,
-            &[NewVideo {
-                id: video_id.to_owned(),
-                source_uri: format!("file://{}", std::fs::canonicalize(&info.path)?.display()),
-                title: Some(format!(
-                    "synthetic {} scene, seed {}",
-                    truth.config.kind.name(),
-                    truth.config.seed
-                )),
-                duration_s: info.duration_s,
-                category: Some(format!("synthetic/{}", truth.config.kind.name())),
-                width: Some(info.panorama.width as i32),
-                height: Some(info.panorama.height as i32),
-                fps: info.frame_rate,
-                metadata: serde_json::json!({"truth": "truth.json"}),
-                projection: Some("equirectangular".into()),
-            }],
-        )
-        .await?;
-    let lease = store.lease(video_id, "huginn-demo").await?;
-    let mut oracle = huginn_synth::oracle::Oracle::new(truth);
-    let frames = sampled
-        .iter()
-        .map(|(index, time_s, _)| FrameRow {
-            index: *index,
-            time_s: *time_s,
-            width: info.panorama.width,
-            height: info.panorama.height,
-        })
-        .collect();
-    let (mut pairs, mut frame_pairs) = (Vec::new(), Vec::new());
-    for (i, (fa, ta, truth_a)) in sampled.iter().enumerate() {
-        for (fb, tb, truth_b) in sampled.iter().skip(i + 1).take(WINDOW - 1) {
-            let before = pairs.len();
-            for (va, spec_a) in specs.iter().enumerate() {
-                for (vb, spec_b) in specs.iter().enumerate() {
-                    let tp = oracle.pair(truth_a, spec_a, truth_b, spec_b);
-                    if tp.overlap < MIN_OVERLAP || tp.translation_m.norm() < MIN_TRANSLATION_M {
-                        continue;
-                    }
-                    let angles = |s: &ViewSpec| Angles {
-                        yaw_deg: s.yaw_deg,
-                        pitch_deg: s.pitch_deg,
-                    };
-                    pairs.push(PairRow {
-                        frame_a: *fa,
-                        frame_b: *fb,
-                        view_a: va as u16,
-                        view_b: vb as u16,
-                        time_a_s: *ta,
-                        time_b_s: *tb,
-                        a: angles(spec_a),
-                        b: angles(spec_b),
-                        initial_a: angles(spec_a),
-                        initial_b: angles(spec_b),
-                        fov_deg: spec_a.fov_deg,
-                        size_px: spec_a.width,
-                        mu: tp.overlap,
-                        rotation: Quaternion::from_rotation(&tp.rotation),
-                        translation_m: Some(tp.translation_m.into()),
-                        sigma: None,
-                        scale_source: ScaleSource::Truth,
-                        found_by: FoundBy::Window,
-                        refined: false,
-                        model_name: "truth-oracle".into(),
-                        model_version: env!("CARGO_PKG_VERSION").into(),
-                    });
-                }
-            }
-            if pairs.len() > before {
-                // The panorama-to-panorama pose is the views' pose at yaw 0, pitch 0.
-                let level = ViewSpec::square(0.0, 0.0, 90.0, 2);
-                let (r, t) = huginn_synth::oracle::relative_pose(truth_a, &level, truth_b, &level);
-                frame_pairs.push(FramePairRow {
-                    frame_a: *fa,
-                    frame_b: *fb,
-                    rotation: Quaternion::from_rotation(&r),
-                    translation_m: Some(t.into()),
-                    sigma: None,
-                    scale_source: ScaleSource::Truth,
-                    view_pairs: (pairs.len() - before) as u32,
-                });
-            }
-        }
-    }
-    let results = VideoResults {
-        parameter_set_id,
-        frames,
-        pairs,
-        frame_pairs,
-        summary: serde_json::json!({"source": "truth-oracle", "scene": truth.config.kind.name(), "seed": truth.config.seed}),
-    };
-    Ok(store.commit(&lease, &results).await?)
 }

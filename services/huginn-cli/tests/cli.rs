@@ -157,11 +157,19 @@ fn demo_runs_end_to_end() {
     assert!(stdout.contains("2 frames, 8 views"), "{stdout}");
     assert_eq!(std::fs::read_dir(out_dir.join("views")).unwrap().count(), 8);
     // The results are in the SQLite store, and a second run replaces them (no duplicates).
+    // It mined the video and evaluated the stored pairs against the truth.
     assert!(
-        stdout.contains("2 frames, ") && stdout.contains("view pairs"),
+        stdout.contains("video.mp4: 2 frames") && stdout.contains("pairs kept"),
         "{stdout}"
     );
-    let first: Vec<&str> = stdout.lines().filter(|l| l.contains("view pairs with")).collect();
+    assert!(
+        stdout.contains("precision") && stdout.contains("model calls per kept pair"),
+        "{stdout}"
+    );
+    let first: Vec<&str> = stdout
+        .lines()
+        .filter(|l| l.contains("pairs kept") || l.contains("pairs stored"))
+        .collect();
     let again = huginn(&[
         "demo",
         "--out",
@@ -173,7 +181,10 @@ fn demo_runs_end_to_end() {
     ]);
     let again_out = String::from_utf8_lossy(&again.stdout);
     assert!(again.status.success(), "{}", text(&again));
-    let second: Vec<&str> = again_out.lines().filter(|l| l.contains("view pairs with")).collect();
+    let second: Vec<&str> = again_out
+        .lines()
+        .filter(|l| l.contains("pairs kept") || l.contains("pairs stored"))
+        .collect();
     assert_eq!(first, second);
     assert!(out_dir.join("huginn.db").exists());
 }
