@@ -104,6 +104,19 @@ impl ViewSpec {
         Ok(())
     }
 
+    /// The spec's exact bit pattern, for use as a hash-map key (`f64` is not `Hash`): two
+    /// specs give the same bits exactly when every field is identical.
+    pub fn bits(&self) -> [u64; 6] {
+        [
+            self.yaw_deg.to_bits(),
+            self.pitch_deg.to_bits(),
+            self.roll_deg.to_bits(),
+            self.fov_deg.to_bits(),
+            self.width as u64,
+            self.height as u64,
+        ]
+    }
+
     /// Pinhole intrinsics of this view (see the module docs for the convention).
     pub fn intrinsics(&self) -> Intrinsics {
         let half_fov = self.fov_deg.to_radians() / 2.0;

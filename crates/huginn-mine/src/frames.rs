@@ -21,17 +21,6 @@ pub struct Frames {
     view_capacity: usize,
 }
 
-fn spec_bits(s: &ViewSpec) -> [u64; 6] {
-    [
-        s.yaw_deg.to_bits(),
-        s.pitch_deg.to_bits(),
-        s.roll_deg.to_bits(),
-        s.fov_deg.to_bits(),
-        s.width as u64,
-        s.height as u64,
-    ]
-}
-
 impl Frames {
     /// `window`: how many recent panoramas stay in memory; `spill`: keep older ones on disk.
     pub fn new(window: usize, views_per_frame: usize, spill: bool) -> Result<Self, MineError> {
@@ -68,8 +57,7 @@ impl Frames {
         let pano = Arc::new(pano);
         if let Some(path) = self.spill_path(k) {
             // PNG: lossless, so a propagated pair sees the same pixels as a windowed one.
-            image::DynamicImage::ImageRgb8((*pano).clone())
-                .save_with_format(&path, image::ImageFormat::Png)
+            pano.save_with_format(&path, image::ImageFormat::Png)
                 .map_err(|e| MineError::Io {
                     what: format!("spilling frame {k} to {}", path.display()),
                     source: std::io::Error::other(e),
@@ -103,7 +91,7 @@ impl Frames {
             return Ok(v.clone());
         }
         let pano = self.panorama(k)?;
-        let bits = spec_bits(spec);
+        let bits = spec.bits();
         let map = match self.maps.get(&bits) {
             Some(m) if m.panorama_size() == pano.dimensions() => m.clone(),
             _ => {

@@ -20,14 +20,7 @@ impl ViewKey {
     pub fn new(source: u64, spec: &ViewSpec) -> Self {
         Self {
             source,
-            spec_bits: [
-                spec.yaw_deg.to_bits(),
-                spec.pitch_deg.to_bits(),
-                spec.roll_deg.to_bits(),
-                spec.fov_deg.to_bits(),
-                spec.width as u64,
-                spec.height as u64,
-            ],
+            spec_bits: spec.bits(),
         }
     }
 }

@@ -73,17 +73,7 @@ impl<'a> Oracle<'a> {
     }
 
     fn depth(&mut self, frame: &FrameTruth, spec: &ViewSpec) -> &[f32] {
-        let key = (
-            frame.index,
-            [
-                spec.yaw_deg.to_bits(),
-                spec.pitch_deg.to_bits(),
-                spec.roll_deg.to_bits(),
-                spec.fov_deg.to_bits(),
-                spec.width as u64,
-                spec.height as u64,
-            ],
-        );
+        let key = (frame.index, spec.bits());
         let truth = self.truth;
         self.depth.entry(key).or_insert_with(|| truth.depth_view(frame, spec))
     }

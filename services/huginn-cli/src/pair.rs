@@ -3,7 +3,7 @@
 use anyhow::{Context, bail};
 use clap::Args;
 use huginn_core::scale::FloorFit;
-use huginn_core::{ProjectionMap, Quaternion, ViewSpec, render_view};
+use huginn_core::{Quaternion, ViewSpec};
 use huginn_media::{VideoReader, is_image_path, load_image};
 use huginn_pair::onnx::Device;
 use huginn_pair::{PairModel, View};
@@ -57,9 +57,7 @@ fn two(values: &Option<Vec<f64>>, flag: &str) -> anyhow::Result<Option<(f64, f64
 }
 
 fn cut(pano: &image::RgbImage, spec: ViewSpec, what: &str) -> anyhow::Result<image::RgbImage> {
-    let map =
-        ProjectionMap::new(spec, pano.width(), pano.height()).with_context(|| format!("cutting a view of {what}"))?;
-    Ok(render_view(pano, &map))
+    huginn_core::project(pano, spec).with_context(|| format!("cutting a view of {what}"))
 }
 
 /// The two views the arguments describe, with a description of each for the output.
