@@ -7,6 +7,7 @@
 //! * [`camera`]: the frames Huginn works in (panorama, view camera, world) and the rotations
 //!   between them, view specifications and their pinhole intrinsics.
 //! * [`equirect`]: the mapping between directions and equirectangular pixel coordinates.
+//! * [`lease`]: the lease policy: ready-queue order, retry backoff, dead letters, video states.
 //! * [`projection`]: cutting perspective views out of an equirectangular panorama.
 //! * [`quaternion`]: the `{w, x, y, z}` rotation record files and tables store.
 //! * [`search`]: the pair search's plan: window pairs, view-combination prefilter, refinement
@@ -15,6 +16,7 @@
 
 pub mod camera;
 pub mod equirect;
+pub mod lease;
 pub mod projection;
 pub mod quaternion;
 pub mod scale;

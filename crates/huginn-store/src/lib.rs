@@ -20,6 +20,7 @@
 //! The same schema exists for Postgres (the cluster) and SQLite (`huginn mine` on one
 //! machine); [`Store`] is the one interface over both.
 
+pub mod cluster;
 mod common;
 pub mod model;
 mod postgres;
@@ -55,6 +56,12 @@ pub enum StoreError {
     Migrate(#[from] sqlx::migrate::MigrateError),
     #[error("database error: {0}")]
     Database(#[from] sqlx::Error),
+    #[error("job {0} does not exist")]
+    UnknownJob(i64),
+    #[error("job {0} is cancelled: it takes no more videos")]
+    JobCancelled(i64),
+    #[error("the coordinator needs Postgres (postgres://…); this store is {0}")]
+    NeedsPostgres(&'static str),
     #[error("commit interrupted on purpose after writing {0} (test fault)")]
     Interrupted(&'static str),
 }
@@ -269,6 +276,14 @@ impl Store {
             Backend::Sqlite(pool) => sqlx::migrate!("../../migrations/sqlite").run(pool).await?,
         }
         Ok(())
+    }
+
+    /// The coordinator's operations (Postgres only, see [`cluster`]).
+    pub fn cluster(&self) -> Result<cluster::Cluster, StoreError> {
+        match &self.backend {
+            Backend::Postgres(pool) => Ok(cluster::Cluster::new(pool.clone())),
+            Backend::Sqlite(_) => Err(StoreError::NeedsPostgres("SQLite")),
+        }
     }
 
     pub fn backend_name(&self) -> &'static str {

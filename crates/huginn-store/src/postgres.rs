@@ -25,6 +25,18 @@ pub(crate) async fn parameter_set(pool: &PgPool, digest: &str, canonical: &str) 
 
 pub(crate) async fn add_videos(pool: &PgPool, job_id: i64, videos: &[NewVideo]) -> Result<u64, StoreError> {
     let mut tx = pool.begin().await?;
+    let added = insert_videos(&mut tx, job_id, videos).await?;
+    tx.commit().await?;
+    Ok(added)
+}
+
+/// Inserts the videos the store does not know yet, inside the caller's transaction, and
+/// updates the job's count. Returns how many were new.
+pub(crate) async fn insert_videos(
+    tx: &mut sqlx::Transaction<'_, sqlx::Postgres>,
+    job_id: i64,
+    videos: &[NewVideo],
+) -> Result<u64, StoreError> {
     let col = |f: fn(&NewVideo) -> Option<String>| videos.iter().map(f).collect::<Vec<_>>();
     let added = sqlx::query(
         "INSERT INTO videos (id, job_id, source_uri, title, duration_s, category, width, height, fps, metadata, projection)
@@ -44,14 +56,13 @@ pub(crate) async fn add_videos(pool: &PgPool, job_id: i64, videos: &[NewVideo]) 
     .bind(videos.iter().map(|v| v.fps).collect::<Vec<_>>())
     .bind(videos.iter().map(|v| metadata_text(&v.metadata)).collect::<Vec<_>>())
     .bind(col(|v| v.projection.clone()))
-    .execute(&mut *tx)
+    .execute(&mut **tx)
     .await?
     .rows_affected();
     sqlx::query("UPDATE jobs SET video_count = (SELECT count(*) FROM videos WHERE job_id = $1), updated_at = now() WHERE id = $1")
         .bind(job_id)
-        .execute(&mut *tx)
+        .execute(&mut **tx)
         .await?;
-    tx.commit().await?;
     Ok(added)
 }
 

@@ -1,0 +1,528 @@
+//! What the coordinator records in Postgres: jobs, leases (epochs) and how attempts end.
+//!
+//! Postgres only: a cluster has one system of record that every coordinator shares, and
+//! SQLite (one machine, one process) never runs a coordinator. The operations are batched
+//! (`UNNEST` over arrays) because the coordinator coalesces concurrent requests: one
+//! transaction records the epochs of many leases, which is what lets a lease cost far less
+//! than one Postgres commit.
+
+use crate::model::NewVideo;
+use crate::{Outcome, StoreError};
+use huginn_core::lease::VideoState;
+use sqlx::{PgPool, Row};
+
+/// The coordinator's view of the store (see the module docs).
+#[derive(Debug, Clone)]
+pub struct Cluster {
+    pool: PgPool,
+}
+
+/// What Submit did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Submitted {
+    pub job_id: i64,
+    /// False when the idempotency key named an existing job (nothing was added).
+    pub created: bool,
+    pub videos_added: u64,
+    /// Videos the store already knew, left as they were.
+    pub videos_known: u64,
+}
+
+/// A lease recorded in Postgres: the epoch is the fence the worker's commit must carry.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Granted {
+    pub video: NewVideo,
+    pub job_id: i64,
+    pub epoch: i64,
+    pub attempts: i32,
+    pub parameters_json: String,
+}
+
+/// How one attempt ended, and what the video becomes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AttemptEnd {
+    pub video_id: String,
+    pub epoch: i64,
+    pub outcome: Outcome,
+    pub error: Option<String>,
+    pub next: VideoState,
+}
+
+/// An unfinished video as Redis needs it (reconcile, retry).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct QueueEntry {
+    pub video_id: String,
+    pub job_id: i64,
+    pub priority: i32,
+    pub enqueued_unix_ms: i64,
+    pub attempts: i32,
+    pub epoch: i64,
+    pub state: VideoState,
+}
+
+/// Counts of a job's videos by state.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StateCounts {
+    pub queued: u64,
+    pub leased: u64,
+    pub done: u64,
+    pub failed: u64,
+    pub dead: u64,
+    pub cancelled: u64,
+}
+
+impl StateCounts {
+    pub fn total(&self) -> u64 {
+        self.queued + self.leased + self.done + self.failed + self.dead + self.cancelled
+    }
+
+    pub fn unfinished(&self) -> u64 {
+        self.queued + self.leased
+    }
+
+    fn add(&mut self, state: &str, n: i64) {
+        let n = n.max(0) as u64;
+        match VideoState::parse(state) {
+            Some(VideoState::Queued) => self.queued += n,
+            Some(VideoState::Leased) => self.leased += n,
+            Some(VideoState::Done) => self.done += n,
+            Some(VideoState::Failed) => self.failed += n,
+            Some(VideoState::Dead) => self.dead += n,
+            Some(VideoState::Cancelled) => self.cancelled += n,
+            None => {}
+        }
+    }
+}
+
+/// A job as clients see it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JobStatus {
+    pub job_id: i64,
+    pub cancelled: bool,
+    pub priority: i32,
+    pub idempotency_key: Option<String>,
+    pub created_unix_ms: i64,
+    pub videos: StateCounts,
+    pub pairs_stored: u64,
+}
+
+/// A video that will not be retried unless asked to.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DeadLetter {
+    pub video_id: String,
+    pub job_id: i64,
+    pub state: VideoState,
+    pub attempts: i32,
+    pub last_error: Option<String>,
+}
+
+/// Which dead or failed videos to retry.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum RetrySelection {
+    Videos(Vec<String>),
+    Job(i64),
+    All,
+}
+
+const QUEUE_ENTRY_SELECT: &str = "SELECT v.id, v.job_id, j.priority,
+        (extract(epoch FROM v.created_at) * 1000)::bigint, v.attempts, v.current_epoch, v.state
+     FROM videos v JOIN jobs j ON j.id = v.job_id";
+
+fn queue_entry(row: &sqlx::postgres::PgRow) -> Result<QueueEntry, StoreError> {
+    let state: String = row.try_get(6)?;
+    Ok(QueueEntry {
+        video_id: row.try_get(0)?,
+        job_id: row.try_get(1)?,
+        priority: row.try_get(2)?,
+        enqueued_unix_ms: row.try_get(3)?,
+        attempts: row.try_get(4)?,
+        epoch: row.try_get(5)?,
+        state: VideoState::parse(&state).unwrap_or(VideoState::Queued),
+    })
+}
+
+impl Cluster {
+    pub(crate) fn new(pool: PgPool) -> Self {
+        Self { pool }
+    }
+
+    /// Creates a job with its videos in one transaction, or returns the job an idempotency
+    /// key already names (adding nothing).
+    pub async fn submit(
+        &self,
+        idempotency_key: Option<&str>,
+        parameter_set_id: i64,
+        priority: i32,
+        videos: &[NewVideo],
+    ) -> Result<Submitted, StoreError> {
+        let mut tx = self.pool.begin().await?;
+        let inserted: Option<(i64,)> = sqlx::query_as(
+            "INSERT INTO jobs (idempotency_key, parameter_set_id, priority) VALUES ($1, $2, $3)
+             ON CONFLICT (idempotency_key) DO NOTHING RETURNING id",
+        )
+        .bind(idempotency_key)
+        .bind(parameter_set_id)
+        .bind(priority)
+        .fetch_optional(&mut *tx)
+        .await?;
+        let Some((job_id,)) = inserted else {
+            let (job_id,): (i64,) = sqlx::query_as("SELECT id FROM jobs WHERE idempotency_key = $1")
+                .bind(idempotency_key)
+                .fetch_one(&mut *tx)
+                .await?;
+            return Ok(Submitted {
+                job_id,
+                created: false,
+                videos_added: 0,
+                videos_known: 0,
+            });
+        };
+        let added = crate::postgres::insert_videos(&mut tx, job_id, videos).await?;
+        tx.commit().await?;
+        Ok(Submitted {
+            job_id,
+            created: true,
+            videos_added: added,
+            videos_known: videos.len() as u64 - added,
+        })
+    }
+
+    /// Adds videos to an existing, uncancelled job. Returns (added, already known).
+    pub async fn append_videos(&self, job_id: i64, videos: &[NewVideo]) -> Result<(u64, u64), StoreError> {
+        let mut tx = self.pool.begin().await?;
+        let job: Option<(String,)> = sqlx::query_as("SELECT state FROM jobs WHERE id = $1 FOR UPDATE")
+            .bind(job_id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        match job {
+            None => return Err(StoreError::UnknownJob(job_id)),
+            Some((state,)) if state == "cancelled" => {
+                return Err(StoreError::JobCancelled(job_id));
+            }
+            Some(_) => {}
+        }
+        let added = crate::postgres::insert_videos(&mut tx, job_id, videos).await?;
+        tx.commit().await?;
+        Ok((added, videos.len() as u64 - added))
+    }
+
+    /// Records leases: for each video still queued or leased, raises its epoch and attempt
+    /// count and opens an attempt row (closing the previous holder's as lost). Videos that
+    /// are finished, cancelled or unknown get no lease and are left out of the answer.
+    pub async fn lease(&self, requests: &[(String, String)]) -> Result<Vec<Granted>, StoreError> {
+        if requests.is_empty() {
+            return Ok(Vec::new());
+        }
+        let ids: Vec<&str> = requests.iter().map(|(v, _)| v.as_str()).collect();
+        let workers: Vec<&str> = requests.iter().map(|(_, w)| w.as_str()).collect();
+        let mut tx = self.pool.begin().await?;
+        // Sorted ids take row locks in one order, so concurrent batches cannot deadlock.
+        let rows = sqlx::query(
+            "WITH wanted AS (
+                 SELECT DISTINCT ON (u.id) u.id, u.worker FROM UNNEST($1::text[], $2::text[]) AS u(id, worker)
+                 ORDER BY u.id
+             ), leased AS (
+                 UPDATE videos v SET current_epoch = v.current_epoch + 1, attempts = v.attempts + 1,
+                        state = 'leased', updated_at = now()
+                 FROM wanted w
+                 WHERE v.id = w.id AND v.state IN ('queued', 'leased')
+                 RETURNING v.id, w.worker, v.job_id, v.current_epoch, v.attempts, v.source_uri, v.title, v.duration_s,
+                           v.category, v.width, v.height, v.fps, v.metadata::text AS metadata, v.projection
+             )
+             SELECT l.*, ps.parameters::text AS parameters
+             FROM leased l JOIN jobs j ON j.id = l.job_id JOIN parameter_sets ps ON ps.id = j.parameter_set_id",
+        )
+        .bind(&ids)
+        .bind(&workers)
+        .fetch_all(&mut *tx)
+        .await?;
+        let mut granted = Vec::with_capacity(rows.len());
+        let mut lease_ids = Vec::with_capacity(rows.len());
+        let mut lease_epochs = Vec::with_capacity(rows.len());
+        let mut lease_workers = Vec::with_capacity(rows.len());
+        for row in &rows {
+            let id: String = row.try_get("id")?;
+            let epoch: i64 = row.try_get("current_epoch")?;
+            let metadata: String = row.try_get("metadata")?;
+            lease_ids.push(id.clone());
+            lease_epochs.push(epoch);
+            lease_workers.push(row.try_get::<String, _>("worker")?);
+            granted.push(Granted {
+                video: NewVideo {
+                    id,
+                    source_uri: row.try_get("source_uri")?,
+                    title: row.try_get("title")?,
+                    duration_s: row.try_get("duration_s")?,
+                    category: row.try_get("category")?,
+                    width: row.try_get("width")?,
+                    height: row.try_get("height")?,
+                    fps: row.try_get("fps")?,
+                    metadata: serde_json::from_str(&metadata).unwrap_or_default(),
+                    projection: row.try_get("projection")?,
+                },
+                job_id: row.try_get("job_id")?,
+                epoch,
+                attempts: row.try_get("attempts")?,
+                parameters_json: row.try_get("parameters")?,
+            });
+        }
+        // Whoever held these videos before has lost them.
+        sqlx::query(
+            "UPDATE attempts SET outcome = 'lost', ended_at = now(), error = coalesce(error, 'the video was leased again')
+             WHERE video_id = ANY($1) AND outcome = 'running'",
+        )
+        .bind(&lease_ids)
+        .execute(&mut *tx)
+        .await?;
+        sqlx::query(
+            "INSERT INTO attempts (video_id, epoch, worker)
+             SELECT * FROM UNNEST($1::text[], $2::bigint[], $3::text[])",
+        )
+        .bind(&lease_ids)
+        .bind(&lease_epochs)
+        .bind(&lease_workers)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(granted)
+    }
+
+    /// Ends attempts. Each applies only while its epoch is the video's current one, so a
+    /// late report from a superseded worker changes nothing. A released attempt is not
+    /// counted. Returns how many applied.
+    pub async fn end_attempts(&self, ends: &[AttemptEnd]) -> Result<u64, StoreError> {
+        if ends.is_empty() {
+            return Ok(0);
+        }
+        let ids: Vec<&str> = ends.iter().map(|e| e.video_id.as_str()).collect();
+        let epochs: Vec<i64> = ends.iter().map(|e| e.epoch).collect();
+        let outcomes: Vec<&str> = ends.iter().map(|e| e.outcome.as_str()).collect();
+        let errors: Vec<Option<&str>> = ends.iter().map(|e| e.error.as_deref()).collect();
+        let next: Vec<&str> = ends.iter().map(|e| e.next.as_str()).collect();
+        let mut tx = self.pool.begin().await?;
+        let applied = sqlx::query(
+            "WITH ends AS (
+                 SELECT DISTINCT ON (id) * FROM UNNEST($1::text[], $2::bigint[], $3::text[], $4::text[], $5::text[])
+                     AS u(id, epoch, outcome, error, next)
+                 ORDER BY id
+             )
+             UPDATE videos v SET state = e.next,
+                    attempts = CASE WHEN e.outcome = 'released' THEN greatest(v.attempts - 1, 0) ELSE v.attempts END,
+                    last_error = coalesce(e.error, v.last_error), updated_at = now()
+             FROM ends e
+             WHERE v.id = e.id AND v.current_epoch = e.epoch AND v.state = 'leased'",
+        )
+        .bind(&ids)
+        .bind(&epochs)
+        .bind(&outcomes)
+        .bind(&errors)
+        .bind(&next)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        sqlx::query(
+            "UPDATE attempts a SET outcome = u.outcome, error = coalesce(u.error, a.error), ended_at = now()
+             FROM UNNEST($1::text[], $2::bigint[], $3::text[], $4::text[]) AS u(id, epoch, outcome, error)
+             WHERE a.video_id = u.id AND a.epoch = u.epoch AND a.outcome = 'running'",
+        )
+        .bind(&ids)
+        .bind(&epochs)
+        .bind(&outcomes)
+        .bind(&errors)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(applied)
+    }
+
+    /// Cancels a job: its queued and leased videos become cancelled, and leased ones get a
+    /// new epoch so that no commit of the old lease lands. Returns the videos that were
+    /// unfinished, or `None` for an unknown job.
+    pub async fn cancel_job(&self, job_id: i64) -> Result<Option<Vec<String>>, StoreError> {
+        let mut tx = self.pool.begin().await?;
+        let found = sqlx::query("UPDATE jobs SET state = 'cancelled', updated_at = now() WHERE id = $1")
+            .bind(job_id)
+            .execute(&mut *tx)
+            .await?
+            .rows_affected();
+        if found == 0 {
+            return Ok(None);
+        }
+        let rows: Vec<(String,)> = sqlx::query_as(
+            "UPDATE videos SET state = 'cancelled', updated_at = now(),
+                    current_epoch = current_epoch + CASE WHEN state = 'leased' THEN 1 ELSE 0 END
+             WHERE job_id = $1 AND state IN ('queued', 'leased') RETURNING id",
+        )
+        .bind(job_id)
+        .fetch_all(&mut *tx)
+        .await?;
+        let ids: Vec<String> = rows.into_iter().map(|(id,)| id).collect();
+        sqlx::query(
+            "UPDATE attempts SET outcome = 'lost', error = 'the job was cancelled', ended_at = now()
+             WHERE video_id = ANY($1) AND outcome = 'running'",
+        )
+        .bind(&ids)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(Some(ids))
+    }
+
+    pub async fn job(&self, job_id: i64) -> Result<Option<JobStatus>, StoreError> {
+        Ok(self.jobs_where(Some(job_id), i64::MAX, 1).await?.into_iter().next())
+    }
+
+    /// Jobs with ids below `before`, newest first.
+    pub async fn jobs(&self, before: i64, limit: u32) -> Result<Vec<JobStatus>, StoreError> {
+        self.jobs_where(None, before, limit).await
+    }
+
+    async fn jobs_where(&self, only: Option<i64>, before: i64, limit: u32) -> Result<Vec<JobStatus>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT j.id, j.state, j.priority, j.idempotency_key, (extract(epoch FROM j.created_at) * 1000)::bigint AS created,
+                    coalesce(c.counts, '{}') AS counts, coalesce(c.pairs, 0)::bigint AS pairs
+             FROM jobs j
+             LEFT JOIN LATERAL (
+                 SELECT jsonb_object_agg(s.state, s.n)::text AS counts, sum(s.pairs) AS pairs
+                 FROM (SELECT state, count(*) AS n, sum(coalesce(pair_count, 0)) AS pairs
+                       FROM videos WHERE job_id = j.id GROUP BY state) s
+             ) c ON true
+             WHERE ($1::bigint IS NULL OR j.id = $1) AND j.id < $2
+             ORDER BY j.id DESC LIMIT $3",
+        )
+        .bind(only)
+        .bind(before)
+        .bind(i64::from(limit))
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                let counts_text: String = r.try_get("counts")?;
+                let counts: serde_json::Map<String, serde_json::Value> =
+                    serde_json::from_str(&counts_text).unwrap_or_default();
+                let mut videos = StateCounts::default();
+                for (state, n) in &counts {
+                    videos.add(state, n.as_i64().unwrap_or(0));
+                }
+                let state: String = r.try_get("state")?;
+                Ok(JobStatus {
+                    job_id: r.try_get("id")?,
+                    cancelled: state == "cancelled",
+                    priority: r.try_get("priority")?,
+                    idempotency_key: r.try_get("idempotency_key")?,
+                    created_unix_ms: r.try_get("created")?,
+                    videos,
+                    pairs_stored: r.try_get::<i64, _>("pairs")?.max(0) as u64,
+                })
+            })
+            .collect()
+    }
+
+    /// Queued and leased videos with ids after `after`, in id order (reconcile pages
+    /// through them).
+    pub async fn unfinished(&self, after: &str, limit: u32) -> Result<Vec<QueueEntry>, StoreError> {
+        let sql =
+            format!("{QUEUE_ENTRY_SELECT} WHERE v.state IN ('queued', 'leased') AND v.id > $1 ORDER BY v.id LIMIT $2");
+        let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
+            .bind(after)
+            .bind(i64::from(limit))
+            .fetch_all(&self.pool)
+            .await?;
+        rows.iter().map(queue_entry).collect()
+    }
+
+    /// The same, for one job's videos.
+    pub async fn unfinished_of_job(&self, job_id: i64, after: &str, limit: u32) -> Result<Vec<QueueEntry>, StoreError> {
+        let sql = format!(
+            "{QUEUE_ENTRY_SELECT} WHERE v.job_id = $3 AND v.state IN ('queued', 'leased') AND v.id > $1 ORDER BY v.id LIMIT $2"
+        );
+        let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
+            .bind(after)
+            .bind(i64::from(limit))
+            .bind(job_id)
+            .fetch_all(&self.pool)
+            .await?;
+        rows.iter().map(queue_entry).collect()
+    }
+
+    /// The states of these videos (unknown ones are left out).
+    pub async fn states(&self, video_ids: &[String]) -> Result<Vec<(String, VideoState)>, StoreError> {
+        let rows: Vec<(String, String)> = sqlx::query_as("SELECT id, state FROM videos WHERE id = ANY($1)")
+            .bind(video_ids)
+            .fetch_all(&self.pool)
+            .await?;
+        Ok(rows
+            .into_iter()
+            .filter_map(|(id, s)| VideoState::parse(&s).map(|s| (id, s)))
+            .collect())
+    }
+
+    /// Dead and failed videos, oldest change first; `job_id` 0 means every job.
+    pub async fn dead_letters(&self, job_id: i64, limit: u32) -> Result<Vec<DeadLetter>, StoreError> {
+        let rows: Vec<(String, i64, String, i32, Option<String>)> = sqlx::query_as(
+            "SELECT id, job_id, state, attempts, last_error FROM videos
+             WHERE state IN ('dead', 'failed') AND ($1 = 0 OR job_id = $1)
+             ORDER BY updated_at, id LIMIT $2",
+        )
+        .bind(job_id)
+        .bind(i64::from(limit))
+        .fetch_all(&self.pool)
+        .await?;
+        Ok(rows
+            .into_iter()
+            .map(|(video_id, job_id, state, attempts, last_error)| DeadLetter {
+                video_id,
+                job_id,
+                state: VideoState::parse(&state).unwrap_or(VideoState::Dead),
+                attempts,
+                last_error,
+            })
+            .collect())
+    }
+
+    /// Queues dead and failed videos again with no attempts used (their last error stays
+    /// until they next fail or succeed). Videos of cancelled jobs stay dead. Returns what
+    /// Redis must now hold.
+    pub async fn retry(&self, selection: &RetrySelection) -> Result<Vec<QueueEntry>, StoreError> {
+        let (ids, job_id, all): (Vec<String>, i64, bool) = match selection {
+            RetrySelection::Videos(ids) => (ids.clone(), 0, false),
+            RetrySelection::Job(job) => (Vec::new(), *job, false),
+            RetrySelection::All => (Vec::new(), 0, true),
+        };
+        let mut tx = self.pool.begin().await?;
+        let requeued: Vec<(String,)> = sqlx::query_as(
+            "UPDATE videos v SET state = 'queued', attempts = 0, updated_at = now()
+             FROM jobs j
+             WHERE j.id = v.job_id AND j.state <> 'cancelled' AND v.state IN ('dead', 'failed')
+               AND ($3 OR v.id = ANY($1) OR v.job_id = $2)
+             RETURNING v.id",
+        )
+        .bind(&ids)
+        .bind(job_id)
+        .bind(all)
+        .fetch_all(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        let ids: Vec<String> = requeued.into_iter().map(|(id,)| id).collect();
+        let sql = format!("{QUEUE_ENTRY_SELECT} WHERE v.id = ANY($1) AND v.state = 'queued' ORDER BY v.id");
+        let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
+            .bind(&ids)
+            .fetch_all(&self.pool)
+            .await?;
+        rows.iter().map(queue_entry).collect()
+    }
+
+    /// Commits refused for a stale epoch, over every video (a counter for metrics).
+    pub async fn stale_commits(&self) -> Result<i64, StoreError> {
+        let (n,): (Option<i64>,) = sqlx::query_as("SELECT sum(stale_commits)::bigint FROM videos")
+            .fetch_one(&self.pool)
+            .await?;
+        Ok(n.unwrap_or(0))
+    }
+
+    /// Checks that the database answers (readiness).
+    pub async fn ping(&self) -> Result<(), StoreError> {
+        sqlx::query("SELECT 1").execute(&self.pool).await?;
+        Ok(())
+    }
+}

@@ -1,0 +1,59 @@
+-- Shared by every script (prepended at build time). KEYS: ready, delayed, leased sorted
+-- sets. ARGV[1]: a clock offset in ms (0 except in tests), ARGV[2]: the key prefix.
+-- Every deadline comes from Redis TIME, so coordinators on machines with skewed clocks
+-- still agree on when a lease expires.
+local READY, DELAYED, LEASED = KEYS[1], KEYS[2], KEYS[3]
+local PREFIX = ARGV[2]
+
+local function now_ms()
+  local t = redis.call('TIME')
+  return tonumber(t[1]) * 1000 + math.floor(tonumber(t[2]) / 1000) + tonumber(ARGV[1])
+end
+
+-- One hash per video: state (ready | delayed | leased), job, score, attempts, epoch,
+-- worker, deadline, cancel, and the holder's last progress (frames, evaluated, kept).
+local function vkey(id) return PREFIX .. ':v:' .. id end
+-- The videos of a job that are leased now (for its in-flight progress).
+local function jkey(job) return PREFIX .. ':job:' .. job .. ':leased' end
+
+-- Whether (epoch, worker) holds a live lease on the video.
+local function holds(h, epoch, worker, now)
+  local s = redis.call('HMGET', h, 'state', 'epoch', 'worker', 'deadline', 'cancel')
+  if s[1] ~= 'leased' or s[2] ~= epoch or s[3] ~= worker then return false, s end
+  return tonumber(s[4]) >= now, s
+end
+
+-- Forgets a video entirely.
+local function drop(id, h)
+  local job = redis.call('HGET', h, 'job')
+  if job then redis.call('SREM', jkey(job), id) end
+  redis.call('ZREM', READY, id)
+  redis.call('ZREM', DELAYED, id)
+  redis.call('ZREM', LEASED, id)
+  redis.call('DEL', h)
+end
+
+-- Full-jitter backoff, as huginn_core::lease::RetryPolicy::backoff_ms computes it.
+local function backoff(attempts, base, cap, unit)
+  local ceiling = base * math.pow(2, math.min(attempts - 1, 62))
+  if ceiling > cap then ceiling = cap end
+  return math.floor(unit * ceiling)
+end
+
+-- After a failed attempt or an expired lease: a retry after backoff while attempts remain,
+-- else the video leaves Redis (the coordinator records it as dead or failed in Postgres).
+local function after_failure(id, h, retryable, max, base, cap, unit, now)
+  local attempts = tonumber(redis.call('HGET', h, 'attempts') or '0')
+  local job = redis.call('HGET', h, 'job')
+  if job then redis.call('SREM', jkey(job), id) end
+  redis.call('ZREM', LEASED, id)
+  if retryable and attempts < max then
+    local delay = backoff(attempts, base, cap, unit)
+    redis.call('HSET', h, 'state', 'delayed', 'worker', '', 'deadline', '0')
+    redis.call('ZADD', DELAYED, now + delay, id)
+    return 'retry', delay, attempts
+  end
+  redis.call('DEL', h)
+  if retryable then return 'dead', 0, attempts end
+  return 'failed', 0, attempts
+end
