@@ -238,3 +238,30 @@ fn psql_in(url: &str, sql: &str) -> String {
     );
     String::from_utf8_lossy(&out.stdout).trim().to_owned()
 }
+
+/// Starts `huginn-coordinator` on an ephemeral port of 127.0.0.1 against `database_url` and
+/// `redis_url`, with `extra` flags; returns the process and its `http://` address.
+pub fn start_coordinator(database_url: &str, redis_url: &str, extra: &[&str]) -> (Running, String) {
+    let mut cmd = Command::new(binary("huginn-coordinator"));
+    cmd.args([
+        "--listen",
+        "127.0.0.1:0",
+        "--database-url",
+        database_url,
+        "--redis-url",
+        redis_url,
+    ])
+    .args(extra)
+    .env(
+        "HUGINN_LOG",
+        std::env::var("HUGINN_TEST_LOG").unwrap_or_else(|_| "warn".into()),
+    );
+    let running = start(cmd);
+    let addr = running
+        .first_line
+        .trim()
+        .strip_prefix("huginn-coordinator listening on ")
+        .unwrap_or_else(|| panic!("unexpected first line {:?}", running.first_line))
+        .to_owned();
+    (running, format!("http://{addr}"))
+}
