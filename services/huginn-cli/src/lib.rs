@@ -9,9 +9,12 @@ use huginn_synth::{SceneKind, SynthConfig, Truth};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
+mod cluster;
+mod manifest;
 mod mine;
 mod pair;
-pub use mine::{EvalArgs, MineArgs};
+pub use cluster::{DeadArgs, JobArgs, JobsArgs, Remote, RetryArgs, SubmitArgs, WatchArgs};
+pub use mine::{EvalArgs, MineArgs, ParameterArgs};
 pub use pair::PairArgs;
 
 #[derive(Debug, Parser)]
@@ -43,6 +46,20 @@ pub enum Command {
     Probe(ProbeArgs),
     /// Create or upgrade the database schema (Postgres or SQLite).
     Migrate(MigrateArgs),
+    /// Submit videos to a cluster's coordinator as one job.
+    Submit(SubmitArgs),
+    /// Show a job: its videos by state, work in flight, pairs stored.
+    Status(JobArgs),
+    /// Follow a job with a progress bar until it finishes.
+    Watch(WatchArgs),
+    /// Cancel a job: queued videos are dropped, leased ones stopped.
+    Cancel(JobArgs),
+    /// List jobs, newest first.
+    Jobs(JobsArgs),
+    /// List dead-lettered and failed videos with their last error.
+    Dead(DeadArgs),
+    /// Queue dead or failed videos again.
+    Retry(RetryArgs),
 }
 
 #[derive(Debug, Args)]
@@ -166,6 +183,13 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Mine(args) => mine::mine(&args),
         Command::Eval(args) => mine::eval(&args),
         Command::Migrate(args) => migrate(&args),
+        Command::Submit(args) => cluster::submit(&args),
+        Command::Status(args) => cluster::status(&args),
+        Command::Watch(args) => cluster::watch(&args),
+        Command::Cancel(args) => cluster::cancel(&args),
+        Command::Jobs(args) => cluster::jobs(&args),
+        Command::Dead(args) => cluster::dead(&args),
+        Command::Retry(args) => cluster::retry(&args),
     }
 }
 

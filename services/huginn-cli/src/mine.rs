@@ -18,6 +18,16 @@ pub struct MineArgs {
     /// postgres://… or sqlite:PATH.
     #[arg(long, env = "HUGINN_DATABASE_URL", default_value = crate::DEFAULT_DB)]
     pub db: String,
+    #[command(flatten)]
+    pub parameters: ParameterArgs,
+    /// Print the effective configuration as TOML and exit.
+    #[arg(long)]
+    pub print_config: bool,
+}
+
+/// The mining parameters a run takes from flags (`huginn mine`, `huginn submit`).
+#[derive(Debug, Clone, Args)]
+pub struct ParameterArgs {
     /// A TOML file with any of the mining parameters (see `huginn mine --print-config`).
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -39,12 +49,10 @@ pub struct MineArgs {
     /// Overrides: the view size in pixels.
     #[arg(long)]
     pub size: Option<u32>,
-    /// Print the effective configuration as TOML and exit.
-    #[arg(long)]
-    pub print_config: bool,
 }
 
-impl MineArgs {
+impl ParameterArgs {
+    /// The defaults, then `--config`, then each flag given.
     pub fn config(&self) -> anyhow::Result<MineConfig> {
         let mut c = match &self.config {
             Some(path) => MineConfig::load(path)?,
@@ -81,7 +89,7 @@ pub fn video_id(path: &Path) -> String {
 }
 
 pub fn mine(args: &MineArgs) -> anyhow::Result<()> {
-    let config = args.config()?;
+    let config = args.parameters.config()?;
     if args.print_config {
         print!("{}", toml::to_string(&config)?);
         return Ok(());

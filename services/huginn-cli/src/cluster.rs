@@ -1,0 +1,482 @@
+//! The client side of a cluster: `huginn submit`, `status`, `watch`, `cancel`, `jobs`,
+//! `dead` and `retry`, over the coordinator's Jobs service.
+
+use crate::block_on;
+use crate::manifest;
+use crate::mine::ParameterArgs;
+use anyhow::{Context, bail};
+use clap::Args;
+use huginn_proto::v1 as pb;
+use indicatif::{ProgressBar, ProgressStyle};
+use pb::jobs_client::JobsClient;
+use std::path::PathBuf;
+use tonic::transport::{Channel, ClientTlsConfig, Endpoint};
+
+/// Videos per Submit or AppendVideos call.
+const CHUNK: usize = 10_000;
+
+/// How to reach the coordinator.
+#[derive(Debug, Clone, Args)]
+pub struct Remote {
+    /// The coordinator's address (https:// for TLS).
+    #[arg(long, env = "HUGINN_COORDINATOR", default_value = "http://127.0.0.1:50051")]
+    pub coordinator: String,
+    /// The client token, if the coordinator requires one.
+    #[arg(long, env = "HUGINN_CLIENT_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// A CA certificate (PEM) to trust for https://, besides the system's roots.
+    #[arg(long, env = "HUGINN_CA_CERT")]
+    pub ca_cert: Option<PathBuf>,
+}
+
+type Client = JobsClient<tonic::service::interceptor::InterceptedService<Channel, BearerToken>>;
+
+#[derive(Clone)]
+pub struct BearerToken(Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
+
+impl tonic::service::Interceptor for BearerToken {
+    fn call(&mut self, mut request: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        if let Some(t) = &self.0 {
+            request.metadata_mut().insert("authorization", t.clone());
+        }
+        Ok(request)
+    }
+}
+
+impl Remote {
+    async fn connect(&self) -> anyhow::Result<Client> {
+        let mut endpoint = Endpoint::from_shared(self.coordinator.clone())
+            .with_context(|| format!("coordinator address {:?} is not a URL", self.coordinator))?
+            .connect_timeout(std::time::Duration::from_secs(10));
+        if self.coordinator.starts_with("https://") {
+            let mut tls = ClientTlsConfig::new().with_enabled_roots();
+            if let Some(ca) = &self.ca_cert {
+                let pem = std::fs::read(ca).with_context(|| format!("cannot read {}", ca.display()))?;
+                tls = tls.ca_certificate(tonic::transport::Certificate::from_pem(pem));
+            }
+            endpoint = endpoint.tls_config(tls)?;
+        }
+        let channel = endpoint
+            .connect()
+            .await
+            .with_context(|| format!("cannot reach the coordinator at {}", self.coordinator))?;
+        let token = match &self.token {
+            Some(t) => Some(
+                format!("Bearer {t}")
+                    .parse()
+                    .context("the client token has characters a header cannot carry")?,
+            ),
+            None => None,
+        };
+        Ok(JobsClient::with_interceptor(channel, BearerToken(token))
+            .max_decoding_message_size(64 * 1024 * 1024)
+            .max_encoding_message_size(64 * 1024 * 1024))
+    }
+}
+
+/// A failed RPC, said plainly.
+fn rpc(what: &str, status: tonic::Status) -> anyhow::Error {
+    anyhow::anyhow!("{what}: {} ({:?})", status.message(), status.code())
+}
+
+#[derive(Debug, Args)]
+pub struct SubmitArgs {
+    /// Video files, http(s):// or file:// URLs, YouTube ids (or youtube:ID), and manifests
+    /// (.csv, .jsonl, .parquet with the 360-1M metadata columns).
+    #[arg(required = true)]
+    pub sources: Vec<String>,
+    #[command(flatten)]
+    pub remote: Remote,
+    /// Makes the submit safe to repeat: the same key returns the first job, adding nothing.
+    #[arg(long)]
+    pub key: Option<String>,
+    /// -100 (last) to 100 (first).
+    #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
+    pub priority: i32,
+    #[command(flatten)]
+    pub parameters: ParameterArgs,
+    /// Follow the job until it finishes.
+    #[arg(long)]
+    pub watch: bool,
+    /// Print the outcome as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn submit(args: &SubmitArgs) -> anyhow::Result<()> {
+    let gathered = manifest::gather(&args.sources)?;
+    let dropped: Vec<String> = gathered.dropped.iter().map(|(why, n)| format!("{n}: {why}")).collect();
+    if gathered.videos.is_empty() {
+        bail!(
+            "nothing to submit: every row was dropped ({})",
+            if dropped.is_empty() {
+                "no videos".into()
+            } else {
+                dropped.join("; ")
+            }
+        );
+    }
+    // Validated here, with the errors of `huginn mine`, and sent whole: the job's parameter
+    // set is exactly what its workers run with.
+    let parameters = args.parameters.config()?.parameters();
+    let job_id = block_on(async {
+        let mut client = args.remote.connect().await?;
+        let mut chunks = gathered.videos.chunks(CHUNK);
+        let first = client
+            .submit(pb::SubmitRequest {
+                idempotency_key: args.key.clone().unwrap_or_default(),
+                videos: chunks.next().unwrap_or_default().to_vec(),
+                parameters_json: parameters.to_string(),
+                priority: args.priority,
+            })
+            .await
+            .map_err(|s| rpc("submit", s))?
+            .into_inner();
+        let (mut added, mut known) = (first.videos_added, first.videos_known);
+        if first.created {
+            for chunk in chunks {
+                let r = client
+                    .append_videos(pb::AppendVideosRequest {
+                        job_id: first.job_id,
+                        videos: chunk.to_vec(),
+                    })
+                    .await
+                    .map_err(|s| rpc(&format!("adding videos to job {}", first.job_id), s))?
+                    .into_inner();
+                added += r.videos_added;
+                known += r.videos_known;
+            }
+        }
+        if args.json {
+            println!(
+                "{}",
+                serde_json::json!({
+                    "job_id": first.job_id, "created": first.created, "videos_added": added,
+                    "videos_known": known, "dropped": gathered.dropped,
+                })
+            );
+        } else if first.created {
+            println!(
+                "job {}: {added} videos submitted{}",
+                first.job_id,
+                if known > 0 {
+                    format!(" ({known} already known, left as they were)")
+                } else {
+                    String::new()
+                }
+            );
+        } else {
+            println!(
+                "job {} already exists for key {:?}: nothing new submitted",
+                first.job_id,
+                args.key.as_deref().unwrap_or_default()
+            );
+        }
+        anyhow::Ok(first.job_id)
+    })??;
+    if !dropped.is_empty() && !args.json {
+        eprintln!("dropped {} rows: {}", gathered.dropped_total(), dropped.join("; "));
+    }
+    if args.watch {
+        return watch_job(&args.remote, job_id);
+    }
+    Ok(())
+}
+
+#[derive(Debug, Args)]
+pub struct JobArgs {
+    /// The job's id (as `huginn submit` printed it).
+    pub job: i64,
+    #[command(flatten)]
+    pub remote: Remote,
+    /// Print the job as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn state_name(state: i32) -> &'static str {
+    match pb::JobState::try_from(state) {
+        Ok(pb::JobState::Active) => "active",
+        Ok(pb::JobState::Finished) => "finished",
+        Ok(pb::JobState::Cancelled) => "cancelled",
+        _ => "unknown",
+    }
+}
+
+/// A job as JSON (what `status --json` and `jobs --json` print).
+pub fn job_json(job: &pb::Job) -> serde_json::Value {
+    let v = job.videos.unwrap_or_default();
+    let p = job.in_flight.unwrap_or_default();
+    serde_json::json!({
+        "job_id": job.job_id,
+        "state": state_name(job.state),
+        "priority": job.priority,
+        "idempotency_key": job.idempotency_key,
+        "created_unix_ms": job.created_unix_ms,
+        "videos": {
+            "total": v.total, "queued": v.queued, "leased": v.leased, "done": v.done,
+            "failed": v.failed, "dead": v.dead, "cancelled": v.cancelled,
+        },
+        "in_flight": {
+            "frames_decoded": p.frames_decoded, "pairs_evaluated": p.pairs_evaluated, "pairs_kept": p.pairs_kept,
+        },
+        "pairs_stored": job.pairs_stored,
+    })
+}
+
+fn job_text(job: &pb::Job) -> String {
+    let v = job.videos.unwrap_or_default();
+    let p = job.in_flight.unwrap_or_default();
+    format!(
+        "job {}: {} (priority {})\n  videos: {} total, {} queued, {} leased, {} done, {} failed, {} dead, {} cancelled\n  in flight: {} frames decoded, {} pairs evaluated, {} kept\n  stored: {} pairs",
+        job.job_id,
+        state_name(job.state),
+        job.priority,
+        v.total,
+        v.queued,
+        v.leased,
+        v.done,
+        v.failed,
+        v.dead,
+        v.cancelled,
+        p.frames_decoded,
+        p.pairs_evaluated,
+        p.pairs_kept,
+        job.pairs_stored
+    )
+}
+
+pub fn status(args: &JobArgs) -> anyhow::Result<()> {
+    block_on(async {
+        let job = args
+            .remote
+            .connect()
+            .await?
+            .get(pb::GetJobRequest { job_id: args.job })
+            .await
+            .map_err(|s| rpc(&format!("job {}", args.job), s))?
+            .into_inner();
+        if args.json {
+            println!("{}", job_json(&job));
+        } else {
+            println!("{}", job_text(&job));
+        }
+        anyhow::Ok(())
+    })?
+}
+
+#[derive(Debug, Args)]
+pub struct WatchArgs {
+    /// The job's id.
+    pub job: i64,
+    #[command(flatten)]
+    pub remote: Remote,
+}
+
+pub fn watch(args: &WatchArgs) -> anyhow::Result<()> {
+    watch_job(&args.remote, args.job)
+}
+
+/// A progress bar over the job's videos until it finishes; an error if any video failed.
+fn watch_job(remote: &Remote, job_id: i64) -> anyhow::Result<()> {
+    let last = block_on(async {
+        let mut stream = remote
+            .connect()
+            .await?
+            .watch(pb::WatchJobRequest { job_id })
+            .await
+            .map_err(|s| rpc(&format!("job {job_id}"), s))?
+            .into_inner();
+        let bar = ProgressBar::new(0);
+        bar.set_style(
+            ProgressStyle::with_template("job {prefix} [{bar:30}] {pos}/{len} videos {msg} {elapsed_precise}")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        bar.set_prefix(job_id.to_string());
+        let mut last = None;
+        while let Some(job) = stream
+            .message()
+            .await
+            .map_err(|s| rpc(&format!("watching job {job_id}"), s))?
+        {
+            let v = job.videos.unwrap_or_default();
+            let p = job.in_flight.unwrap_or_default();
+            bar.set_length(v.total);
+            bar.set_position(v.done + v.failed + v.dead + v.cancelled);
+            bar.set_message(format!(
+                "({} leased, {} frames, {} pairs kept in flight)",
+                v.leased, p.frames_decoded, p.pairs_kept
+            ));
+            last = Some(job);
+        }
+        bar.finish_and_clear();
+        anyhow::Ok(last)
+    })??;
+    let job = last.context("the coordinator closed the watch without a word")?;
+    println!("{}", job_text(&job));
+    let v = job.videos.unwrap_or_default();
+    if v.dead + v.failed > 0 {
+        bail!(
+            "job {job_id} finished with {} dead or failed videos: see `huginn dead --job {job_id}`",
+            v.dead + v.failed
+        );
+    }
+    Ok(())
+}
+
+pub fn cancel(args: &JobArgs) -> anyhow::Result<()> {
+    block_on(async {
+        let job = args
+            .remote
+            .connect()
+            .await?
+            .cancel(pb::CancelJobRequest { job_id: args.job })
+            .await
+            .map_err(|s| rpc(&format!("cancelling job {}", args.job), s))?
+            .into_inner();
+        if args.json {
+            println!("{}", job_json(&job));
+        } else {
+            println!("{}", job_text(&job));
+        }
+        anyhow::Ok(())
+    })?
+}
+
+#[derive(Debug, Args)]
+pub struct JobsArgs {
+    #[command(flatten)]
+    pub remote: Remote,
+    /// Most jobs to show, newest first.
+    #[arg(long, default_value_t = 20)]
+    pub limit: u32,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn jobs(args: &JobsArgs) -> anyhow::Result<()> {
+    block_on(async {
+        let mut client = args.remote.connect().await?;
+        let mut shown = 0;
+        let mut token = String::new();
+        while shown < args.limit {
+            let page = client
+                .list(pb::ListJobsRequest {
+                    page_size: (args.limit - shown).min(1000),
+                    page_token: token.clone(),
+                })
+                .await
+                .map_err(|s| rpc("listing jobs", s))?
+                .into_inner();
+            for job in &page.jobs {
+                if args.json {
+                    println!("{}", job_json(job));
+                } else {
+                    let v = job.videos.unwrap_or_default();
+                    println!(
+                        "{:>8}  {:<9}  {:>6}/{:<6} done  {:>4} dead/failed  {:>9} pairs",
+                        job.job_id,
+                        state_name(job.state),
+                        v.done,
+                        v.total,
+                        v.dead + v.failed,
+                        job.pairs_stored
+                    );
+                }
+            }
+            shown += page.jobs.len() as u32;
+            if page.next_page_token.is_empty() {
+                break;
+            }
+            token = page.next_page_token;
+        }
+        anyhow::Ok(())
+    })?
+}
+
+#[derive(Debug, Args)]
+pub struct DeadArgs {
+    #[command(flatten)]
+    pub remote: Remote,
+    /// Only this job's videos.
+    #[arg(long)]
+    pub job: Option<i64>,
+    #[arg(long, default_value_t = 100)]
+    pub limit: u32,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn dead(args: &DeadArgs) -> anyhow::Result<()> {
+    block_on(async {
+        let videos = args
+            .remote
+            .connect()
+            .await?
+            .list_dead(pb::ListDeadRequest {
+                job_id: args.job.unwrap_or(0),
+                limit: args.limit,
+            })
+            .await
+            .map_err(|s| rpc("listing dead letters", s))?
+            .into_inner()
+            .videos;
+        for v in &videos {
+            if args.json {
+                println!(
+                    "{}",
+                    serde_json::json!({
+                        "video_id": v.video_id, "job_id": v.job_id, "state": v.state,
+                        "attempts": v.attempts, "last_error": v.last_error,
+                    })
+                );
+            } else {
+                println!(
+                    "{}  job {}  {} after {} attempts: {}",
+                    v.video_id, v.job_id, v.state, v.attempts, v.last_error
+                );
+            }
+        }
+        if videos.is_empty() && !args.json {
+            println!("no dead or failed videos");
+        }
+        anyhow::Ok(())
+    })?
+}
+
+#[derive(Debug, Args)]
+pub struct RetryArgs {
+    /// Videos to retry (or --job, or --all).
+    pub videos: Vec<String>,
+    #[command(flatten)]
+    pub remote: Remote,
+    /// Every dead or failed video of this job.
+    #[arg(long, conflicts_with = "videos")]
+    pub job: Option<i64>,
+    /// Every dead or failed video.
+    #[arg(long, conflicts_with_all = ["videos", "job"])]
+    pub all: bool,
+}
+
+pub fn retry(args: &RetryArgs) -> anyhow::Result<()> {
+    if args.videos.is_empty() && args.job.is_none() && !args.all {
+        bail!("name the videos to retry, or --job JOB, or --all");
+    }
+    block_on(async {
+        let r = args
+            .remote
+            .connect()
+            .await?
+            .retry(pb::RetryRequest {
+                video_ids: args.videos.clone(),
+                job_id: args.job.unwrap_or(0),
+                all: args.all,
+            })
+            .await
+            .map_err(|s| rpc("retry", s))?
+            .into_inner();
+        println!("{} videos queued again", r.requeued);
+        anyhow::Ok(())
+    })?
+}

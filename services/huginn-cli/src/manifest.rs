@@ -1,0 +1,295 @@
+//! What `huginn submit` reads: video files, URLs, YouTube ids, and manifests (CSV, JSONL or
+//! Parquet with the 360-1M metadata columns), turned into the videos of a job. Manifest rows
+//! that are not equirectangular 360° video are dropped, and counted by reason.
+
+use anyhow::{Context, bail};
+use huginn_proto::v1::VideoSpec;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// The videos to submit and what was left out.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct Gathered {
+    pub videos: Vec<VideoSpec>,
+    /// Reason → how many rows it dropped.
+    pub dropped: BTreeMap<String, usize>,
+}
+
+impl Gathered {
+    pub fn dropped_total(&self) -> usize {
+        self.dropped.values().sum()
+    }
+
+    fn drop_row(&mut self, reason: impl Into<String>) {
+        *self.dropped.entry(reason.into()).or_default() += 1;
+    }
+}
+
+/// Reads every source given on the command line, in order.
+pub fn gather(sources: &[String]) -> anyhow::Result<Gathered> {
+    let mut out = Gathered::default();
+    for s in sources {
+        let path = Path::new(s);
+        let ext = path
+            .extension()
+            .map(|e| e.to_string_lossy().to_lowercase())
+            .unwrap_or_default();
+        if path.is_file() && matches!(ext.as_str(), "csv" | "jsonl" | "ndjson" | "parquet") {
+            let rows = match ext.as_str() {
+                "csv" => read_csv(path),
+                "parquet" => read_parquet(path),
+                _ => read_jsonl(path),
+            }
+            .with_context(|| format!("manifest {}", path.display()))?;
+            for (line, row) in rows.into_iter().enumerate() {
+                match from_row(row) {
+                    Ok(video) => out.videos.push(video),
+                    Err(Dropped(reason)) if reason.is_empty() => {
+                        bail!("manifest {}: row {} has no id", path.display(), line + 1)
+                    }
+                    Err(Dropped(reason)) => out.drop_row(reason),
+                }
+            }
+        } else {
+            out.videos.push(single(s)?);
+        }
+    }
+    Ok(out)
+}
+
+/// One video named on the command line.
+fn single(s: &str) -> anyhow::Result<VideoSpec> {
+    let spec = |id: String, source_uri: String| VideoSpec {
+        id,
+        source_uri,
+        metadata_json: "{}".into(),
+        ..Default::default()
+    };
+    if let Some(id) = s.strip_prefix("youtube:") {
+        return Ok(spec(id.into(), s.into()));
+    }
+    if s.starts_with("http://") || s.starts_with("https://") || s.starts_with("file://") {
+        let name = s
+            .split(['?', '#'])
+            .next()
+            .unwrap_or(s)
+            .trim_end_matches('/')
+            .rsplit('/')
+            .next()
+            .unwrap_or(s);
+        if name.is_empty() {
+            bail!("{s}: the URL names no file to use as the video's id");
+        }
+        return Ok(spec(name.into(), s.into()));
+    }
+    let path = Path::new(s);
+    if path.is_file() {
+        // Workers on other machines must see the same path: it is sent absolute.
+        let absolute = std::fs::canonicalize(path).with_context(|| format!("{s}: cannot resolve the path"))?;
+        return Ok(spec(
+            crate::mine::video_id(path),
+            format!("file://{}", absolute.display()),
+        ));
+    }
+    if is_youtube_id(s) {
+        return Ok(spec(s.into(), format!("youtube:{s}")));
+    }
+    bail!("{s}: not a file, a URL (http://, https://, file://) or a YouTube id (11 characters, or youtube:ID)")
+}
+
+/// YouTube's video ids: 11 characters of [A-Za-z0-9_-].
+pub fn is_youtube_id(s: &str) -> bool {
+    s.len() == 11 && s.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+}
+
+struct Dropped(String);
+
+/// The 360-1M metadata columns a video keeps as its own fields; the rest go to metadata.
+fn from_row(mut row: serde_json::Map<String, serde_json::Value>) -> Result<VideoSpec, Dropped> {
+    use serde_json::Value;
+    let text = |v: &Value| match v {
+        Value::String(s) if !s.is_empty() => Some(s.clone()),
+        Value::Number(n) => Some(n.to_string()),
+        _ => None,
+    };
+    let number = |v: Option<&Value>| match v {
+        Some(Value::Number(n)) => n.as_f64(),
+        Some(Value::String(s)) => s.trim().parse::<f64>().ok(),
+        _ => None,
+    };
+    let id = row.get("id").and_then(text).ok_or(Dropped(String::new()))?;
+    let width = number(row.get("width")).filter(|w| *w > 0.0);
+    let height = number(row.get("height")).filter(|h| *h > 0.0);
+    let aspect = number(row.get("aspect_ratio"))
+        .filter(|a| *a > 0.0)
+        .or_else(|| Some(width? / height?));
+    // Equirectangular panoramas are 2:1; 360-1M's other formats are stereo (1:1 top-bottom,
+    // 4:1 side by side) and cube maps (3:2), which Huginn does not cut views from.
+    if let Some(a) = aspect
+        && (a - 2.0).abs() > 0.02
+    {
+        let kind = match a {
+            a if (a - 1.0).abs() < 0.02 => " (top-bottom stereo or square)",
+            a if (a - 1.5).abs() < 0.02 => " (cube map)",
+            a if (a - 4.0).abs() < 0.05 => " (side-by-side stereo)",
+            a if a < 1.9 => " (a flat video)",
+            _ => "",
+        };
+        return Err(Dropped(format!("aspect ratio {a:.2} is not 2:1 equirectangular{kind}")));
+    }
+    if matches!(row.get("is_live"), Some(Value::Bool(true))) {
+        return Err(Dropped("a live stream".into()));
+    }
+    let source_uri = ["source_uri", "url", "webpage_url"]
+        .iter()
+        .find_map(|k| row.get(*k).and_then(text))
+        .unwrap_or_else(|| format!("youtube:{id}"));
+    let category = match row.get("categories").or_else(|| row.get("category")) {
+        Some(Value::Array(a)) => a.iter().find_map(text),
+        Some(v) => text(v).map(|s| {
+            // CSV exports write lists as "['Travel & Events']".
+            s.trim_matches(|c| c == '[' || c == ']' || c == '\'' || c == '"')
+                .split("', '")
+                .next()
+                .unwrap_or_default()
+                .to_owned()
+        }),
+        None => None,
+    }
+    .filter(|c| !c.is_empty());
+    let spec = VideoSpec {
+        title: row.get("title").and_then(text),
+        duration_s: number(row.get("duration")).or_else(|| number(row.get("duration_s"))),
+        category,
+        width: width.map(|w| w as i32),
+        height: height.map(|h| h as i32),
+        fps: number(row.get("fps")).filter(|f| *f > 0.0),
+        projection: aspect.map(|_| "equirectangular".into()),
+        source_uri,
+        id,
+        metadata_json: String::new(),
+    };
+    for k in [
+        "id",
+        "title",
+        "duration",
+        "duration_s",
+        "width",
+        "height",
+        "fps",
+        "source_uri",
+        "url",
+    ] {
+        row.remove(k);
+    }
+    Ok(VideoSpec {
+        metadata_json: Value::Object(row).to_string(),
+        ..spec
+    })
+}
+
+fn read_csv(path: &Path) -> anyhow::Result<Vec<serde_json::Map<String, serde_json::Value>>> {
+    let mut reader = csv::Reader::from_path(path)?;
+    let headers = reader.headers()?.clone();
+    let mut rows = Vec::new();
+    for (i, record) in reader.records().enumerate() {
+        let record = record.with_context(|| format!("row {}", i + 1))?;
+        let mut row = serde_json::Map::new();
+        for (h, v) in headers.iter().zip(record.iter()) {
+            if v.is_empty() {
+                continue;
+            }
+            // Numbers and booleans as such, so the metadata keeps their types.
+            let value = match v {
+                "True" | "true" => serde_json::Value::Bool(true),
+                "False" | "false" => serde_json::Value::Bool(false),
+                _ if h == "id" => serde_json::Value::String(v.into()),
+                _ => match (v.parse::<i64>(), v.parse::<f64>()) {
+                    (Ok(i), _) => serde_json::Value::from(i),
+                    (_, Ok(f)) if f.is_finite() => serde_json::Value::from(f),
+                    _ => serde_json::Value::String(v.into()),
+                },
+            };
+            row.insert(h.to_owned(), value);
+        }
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+fn read_jsonl(path: &Path) -> anyhow::Result<Vec<serde_json::Map<String, serde_json::Value>>> {
+    let text = std::fs::read_to_string(path)?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, line)| match serde_json::from_str(line) {
+            Ok(serde_json::Value::Object(m)) => Ok(m),
+            Ok(_) => bail!("line {} is not a JSON object", i + 1),
+            Err(e) => bail!("line {} is not JSON: {e}", i + 1),
+        })
+        .collect()
+}
+
+fn read_parquet(path: &Path) -> anyhow::Result<Vec<serde_json::Map<String, serde_json::Value>>> {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let reader = SerializedFileReader::new(std::fs::File::open(path)?)?;
+    let mut rows = Vec::new();
+    for row in reader.get_row_iter(None)? {
+        match row?.to_json_value() {
+            serde_json::Value::Object(m) => rows.push(m),
+            other => bail!("a row is not a record: {other}"),
+        }
+    }
+    Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    fn row(v: serde_json::Value) -> serde_json::Map<String, serde_json::Value> {
+        v.as_object().unwrap().clone()
+    }
+
+    #[test]
+    fn only_equirectangular_rows_are_kept_and_the_rest_counted_by_reason() {
+        let kept = from_row(row(json!({
+            "id": "abcdefghijk", "title": "Lisbon walk", "duration": 612.5, "categories": ["Travel & Events"],
+            "width": 3840, "height": 1920, "fps": 30, "aspect_ratio": 2.0, "view_count": 1234
+        })))
+        .ok()
+        .unwrap();
+        assert_eq!(kept.source_uri, "youtube:abcdefghijk");
+        assert_eq!(kept.category.as_deref(), Some("Travel & Events"));
+        assert_eq!(
+            (kept.width, kept.height, kept.duration_s),
+            (Some(3840), Some(1920), Some(612.5))
+        );
+        let metadata: serde_json::Value = serde_json::from_str(&kept.metadata_json).unwrap();
+        assert_eq!(metadata["view_count"], 1234);
+        let Err(Dropped(reason)) = from_row(row(json!({"id": "x", "width": 3840, "height": 3840}))) else {
+            panic!()
+        };
+        assert!(reason.contains("1.00") && reason.contains("stereo"), "{reason}");
+        let Err(Dropped(reason)) = from_row(row(json!({"id": "x", "aspect_ratio": 1.78}))) else {
+            panic!()
+        };
+        assert!(reason.contains("flat"), "{reason}");
+        // No size at all: kept, the worker checks the projection when it decodes.
+        assert!(from_row(row(json!({"id": "y"}))).is_ok());
+    }
+
+    #[test]
+    fn command_line_sources_become_videos() {
+        assert_eq!(single("youtube:abc").unwrap().source_uri, "youtube:abc");
+        assert_eq!(single("dQw4w9WgXcQ").unwrap().source_uri, "youtube:dQw4w9WgXcQ");
+        let url = single("https://example.org/v/clip.mp4?sig=1").unwrap();
+        assert_eq!(
+            (url.id.as_str(), url.source_uri.as_str()),
+            ("clip.mp4", "https://example.org/v/clip.mp4?sig=1")
+        );
+        let e = single("no-such-video-here").unwrap_err().to_string();
+        assert!(e.contains("no-such-video-here") && e.contains("YouTube id"), "{e}");
+    }
+}
