@@ -122,6 +122,11 @@ impl RedisServer {
         format!("redis://127.0.0.1:{}", self.port)
     }
 
+    /// The server's process id, while it runs.
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+
     /// Stops the server (every key is lost: it keeps nothing on disk).
     pub fn kill(&mut self) {
         if let Some(mut child) = self.child.take() {
@@ -264,4 +269,28 @@ pub fn start_coordinator(database_url: &str, redis_url: &str, extra: &[&str]) ->
         .unwrap_or_else(|| panic!("unexpected first line {:?}", running.first_line))
         .to_owned();
     (running, format!("http://{addr}"))
+}
+
+/// CPU seconds (user + system) a process has used so far, from /proc; 0 where unknown.
+pub fn cpu_seconds(pid: u32) -> f64 {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return 0.0;
+    };
+    // Fields after the command name (which may hold spaces) start after the last ')'.
+    let fields: Vec<&str> = stat.rsplit(')').next().unwrap_or_default().split_whitespace().collect();
+    let ticks: f64 = fields
+        .get(11..13)
+        .map_or(0.0, |f| f.iter().filter_map(|v| v.parse::<f64>().ok()).sum());
+    ticks / 100.0
+}
+
+/// CPU seconds used so far by every process whose command name is `name`.
+pub fn cpu_seconds_of(name: &str) -> f64 {
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return 0.0;
+    };
+    dir.filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
+        .filter(|pid| std::fs::read_to_string(format!("/proc/{pid}/comm")).is_ok_and(|c| c.trim() == name))
+        .map(cpu_seconds)
+        .sum()
 }

@@ -215,8 +215,10 @@ impl Cluster {
         }
         let ids: Vec<&str> = requests.iter().map(|(v, _)| v.as_str()).collect();
         let workers: Vec<&str> = requests.iter().map(|(_, w)| w.as_str()).collect();
-        let mut tx = self.pool.begin().await?;
-        // Sorted ids take row locks in one order, so concurrent batches cannot deadlock.
+        // One statement (data-modifying CTEs are atomic together): no BEGIN/COMMIT round
+        // trips, one parse and plan per batch. Sorted ids take row locks in one order, so
+        // concurrent batches cannot deadlock. The CTEs all see one snapshot, so closing the
+        // previous holder's attempt and opening the new one touch different rows.
         let rows = sqlx::query(
             "WITH wanted AS (
                  SELECT DISTINCT ON (u.id) u.id, u.worker FROM UNNEST($1::text[], $2::text[]) AS u(id, worker)
@@ -228,63 +230,45 @@ impl Cluster {
                  WHERE v.id = w.id AND v.state IN ('queued', 'leased')
                  RETURNING v.id, w.worker, v.job_id, v.current_epoch, v.attempts, v.source_uri, v.title, v.duration_s,
                            v.category, v.width, v.height, v.fps, v.metadata::text AS metadata, v.projection
+             ), superseded AS (
+                 -- Whoever held these videos before has lost them.
+                 UPDATE attempts a SET outcome = 'lost', ended_at = now(),
+                        error = coalesce(a.error, 'the video was leased again')
+                 FROM leased l
+                 WHERE a.video_id = l.id AND a.epoch < l.current_epoch AND a.outcome = 'running' AND l.attempts > 1
+             ), opened AS (
+                 INSERT INTO attempts (video_id, epoch, worker) SELECT id, current_epoch, worker FROM leased
              )
              SELECT l.*, ps.parameters::text AS parameters
              FROM leased l JOIN jobs j ON j.id = l.job_id JOIN parameter_sets ps ON ps.id = j.parameter_set_id",
         )
         .bind(&ids)
         .bind(&workers)
-        .fetch_all(&mut *tx)
+        .fetch_all(&self.pool)
         .await?;
-        let mut granted = Vec::with_capacity(rows.len());
-        let mut lease_ids = Vec::with_capacity(rows.len());
-        let mut lease_epochs = Vec::with_capacity(rows.len());
-        let mut lease_workers = Vec::with_capacity(rows.len());
-        for row in &rows {
-            let id: String = row.try_get("id")?;
-            let epoch: i64 = row.try_get("current_epoch")?;
-            let metadata: String = row.try_get("metadata")?;
-            lease_ids.push(id.clone());
-            lease_epochs.push(epoch);
-            lease_workers.push(row.try_get::<String, _>("worker")?);
-            granted.push(Granted {
-                video: NewVideo {
-                    id,
-                    source_uri: row.try_get("source_uri")?,
-                    title: row.try_get("title")?,
-                    duration_s: row.try_get("duration_s")?,
-                    category: row.try_get("category")?,
-                    width: row.try_get("width")?,
-                    height: row.try_get("height")?,
-                    fps: row.try_get("fps")?,
-                    metadata: serde_json::from_str(&metadata).unwrap_or_default(),
-                    projection: row.try_get("projection")?,
-                },
-                job_id: row.try_get("job_id")?,
-                epoch,
-                attempts: row.try_get("attempts")?,
-                parameters_json: row.try_get("parameters")?,
-            });
-        }
-        // Whoever held these videos before has lost them.
-        sqlx::query(
-            "UPDATE attempts SET outcome = 'lost', ended_at = now(), error = coalesce(error, 'the video was leased again')
-             WHERE video_id = ANY($1) AND outcome = 'running'",
-        )
-        .bind(&lease_ids)
-        .execute(&mut *tx)
-        .await?;
-        sqlx::query(
-            "INSERT INTO attempts (video_id, epoch, worker)
-             SELECT * FROM UNNEST($1::text[], $2::bigint[], $3::text[])",
-        )
-        .bind(&lease_ids)
-        .bind(&lease_epochs)
-        .bind(&lease_workers)
-        .execute(&mut *tx)
-        .await?;
-        tx.commit().await?;
-        Ok(granted)
+        rows.iter()
+            .map(|row| {
+                let metadata: String = row.try_get("metadata")?;
+                Ok(Granted {
+                    video: NewVideo {
+                        id: row.try_get("id")?,
+                        source_uri: row.try_get("source_uri")?,
+                        title: row.try_get("title")?,
+                        duration_s: row.try_get("duration_s")?,
+                        category: row.try_get("category")?,
+                        width: row.try_get("width")?,
+                        height: row.try_get("height")?,
+                        fps: row.try_get("fps")?,
+                        metadata: serde_json::from_str(&metadata).unwrap_or_default(),
+                        projection: row.try_get("projection")?,
+                    },
+                    job_id: row.try_get("job_id")?,
+                    epoch: row.try_get("current_epoch")?,
+                    attempts: row.try_get("attempts")?,
+                    parameters_json: row.try_get("parameters")?,
+                })
+            })
+            .collect()
     }
 
     /// Ends attempts. Each applies only while its epoch is the video's current one, so a
@@ -299,40 +283,36 @@ impl Cluster {
         let outcomes: Vec<&str> = ends.iter().map(|e| e.outcome.as_str()).collect();
         let errors: Vec<Option<&str>> = ends.iter().map(|e| e.error.as_deref()).collect();
         let next: Vec<&str> = ends.iter().map(|e| e.next.as_str()).collect();
-        let mut tx = self.pool.begin().await?;
+        // One statement, as for leases. The attempt row is closed only where the video's
+        // update applied, i.e. while the epoch is still current.
         let applied = sqlx::query(
             "WITH ends AS (
                  SELECT DISTINCT ON (id) * FROM UNNEST($1::text[], $2::bigint[], $3::text[], $4::text[], $5::text[])
                      AS u(id, epoch, outcome, error, next)
                  ORDER BY id
+             ), applied AS (
+                 UPDATE videos v SET state = e.next,
+                        attempts = CASE WHEN e.outcome = 'released' THEN greatest(v.attempts - 1, 0) ELSE v.attempts END,
+                        last_error = coalesce(e.error, v.last_error), updated_at = now()
+                 FROM ends e
+                 WHERE v.id = e.id AND v.current_epoch = e.epoch AND v.state = 'leased'
+                 RETURNING e.id, e.epoch, e.outcome, e.error
+             ), closed AS (
+                 UPDATE attempts a SET outcome = x.outcome, error = coalesce(x.error, a.error), ended_at = now()
+                 FROM applied x
+                 WHERE a.video_id = x.id AND a.epoch = x.epoch AND a.outcome = 'running'
              )
-             UPDATE videos v SET state = e.next,
-                    attempts = CASE WHEN e.outcome = 'released' THEN greatest(v.attempts - 1, 0) ELSE v.attempts END,
-                    last_error = coalesce(e.error, v.last_error), updated_at = now()
-             FROM ends e
-             WHERE v.id = e.id AND v.current_epoch = e.epoch AND v.state = 'leased'",
+             SELECT count(*) FROM applied",
         )
         .bind(&ids)
         .bind(&epochs)
         .bind(&outcomes)
         .bind(&errors)
         .bind(&next)
-        .execute(&mut *tx)
-        .await?
-        .rows_affected();
-        sqlx::query(
-            "UPDATE attempts a SET outcome = u.outcome, error = coalesce(u.error, a.error), ended_at = now()
-             FROM UNNEST($1::text[], $2::bigint[], $3::text[], $4::text[]) AS u(id, epoch, outcome, error)
-             WHERE a.video_id = u.id AND a.epoch = u.epoch AND a.outcome = 'running'",
-        )
-        .bind(&ids)
-        .bind(&epochs)
-        .bind(&outcomes)
-        .bind(&errors)
-        .execute(&mut *tx)
+        .fetch_one(&self.pool)
         .await?;
-        tx.commit().await?;
-        Ok(applied)
+        let n: i64 = applied.try_get(0)?;
+        Ok(n.max(0) as u64)
     }
 
     /// Cancels a job: its queued and leased videos become cancelled, and leased ones get a

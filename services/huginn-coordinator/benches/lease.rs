@@ -1,1 +1,182 @@
-fn main() {}
+//! Load benchmark (not a test): 10,000 videos leased and completed over gRPC by simulated
+//! workers against a coordinator process, a private redis-server and a fresh Postgres
+//! database, all on this machine. Prints lease-and-complete cycles per second, the same
+//! number of bare EVALSHA calls by `redis-benchmark` in the same run, their ratio, Postgres
+//! transactions per cycle and the coordinator's peak memory.
+//!
+//! `cargo bench -p huginn-coordinator --bench lease [-- VIDEOS WORKERS]`
+
+use huginn_proto::v1 as pb;
+use huginn_tests::{PostgresDatabase, RedisServer, cpu_seconds, cpu_seconds_of, start};
+use pb::jobs_client::JobsClient;
+use pb::work_client::WorkClient;
+use std::process::Command;
+use std::time::Instant;
+use tonic::transport::Channel;
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
+    let videos: usize = args.first().and_then(|a| a.parse().ok()).unwrap_or(10_000);
+    let workers: usize = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(64);
+    let redis = RedisServer::start();
+    let db = PostgresDatabase::create("bench");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_huginn-coordinator"));
+    cmd.args([
+        "--listen",
+        "127.0.0.1:0",
+        "--database-url",
+        &db.url(),
+        "--redis-url",
+        &redis.url(),
+    ])
+    .env("HUGINN_LOG", "warn");
+    let coordinator = start(cmd);
+    let addr = coordinator
+        .first_line
+        .trim()
+        .strip_prefix("huginn-coordinator listening on ")
+        .expect("the coordinator announces its address")
+        .to_owned();
+    let url = format!("http://{addr}");
+    let pid = coordinator.child.id();
+
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let redis_pid = redis.pid().unwrap_or(0);
+    let (elapsed, cycles, cpu) = runtime.block_on(async {
+        let channel = Channel::from_shared(url.clone())?.connect().await?;
+        let specs: Vec<pb::VideoSpec> = (0..videos)
+            .map(|i| pb::VideoSpec {
+                id: format!("bench-{i:06}"),
+                source_uri: format!("youtube:bench-{i:06}"),
+                ..Default::default()
+            })
+            .collect();
+        JobsClient::new(channel.clone())
+            .submit(pb::SubmitRequest {
+                idempotency_key: "bench".into(),
+                videos: specs,
+                ..Default::default()
+            })
+            .await?;
+        // A few connections, many streams each, as a fleet of workers would open.
+        let mut channels = Vec::new();
+        for _ in 0..4 {
+            channels.push(Channel::from_shared(url.clone())?.connect().await?);
+        }
+        let before = cpu_split(pid, redis_pid);
+        let started = Instant::now();
+        let mut tasks = Vec::new();
+        for w in 0..workers {
+            let mut work = WorkClient::new(channels[w % channels.len()].clone());
+            tasks.push(tokio::spawn(async move {
+                let worker = format!("sim-{w}");
+                let mut done = 0usize;
+                loop {
+                    let lease = work
+                        .lease(pb::LeaseRequest {
+                            worker_id: worker.clone(),
+                            wait_ms: 0,
+                        })
+                        .await?
+                        .into_inner();
+                    let Some(a) = lease.assignment else { break };
+                    work.complete(pb::CompleteRequest {
+                        lease: Some(pb::LeaseRef {
+                            video_id: a.video_id,
+                            epoch: a.epoch,
+                            worker_id: worker.clone(),
+                        }),
+                    })
+                    .await?;
+                    done += 1;
+                }
+                anyhow::Ok(done)
+            }));
+        }
+        let mut cycles = 0;
+        for t in tasks {
+            cycles += t.await??;
+        }
+        let after = cpu_split(pid, redis_pid);
+        let used: Vec<f64> = after.iter().zip(&before).map(|(a, b)| a - b).collect();
+        anyhow::Ok((started.elapsed(), cycles, used))
+    })?;
+    anyhow::ensure!(cycles == videos, "{cycles} cycles for {videos} videos");
+    let peak_kib = std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse::<u64>().ok()))
+        })
+        .unwrap_or(0);
+    let commits: f64 = db
+        .query("SELECT xact_commit FROM pg_stat_database WHERE datname = current_database()")
+        .parse()
+        .unwrap_or(0.0);
+    let done = db.query("SELECT count(*) FROM videos WHERE state = 'done'");
+
+    // The peer: redis-benchmark calling a script of the same shape (the claim script, three
+    // keys, on an empty queue) as many times, with as many clients, on the same machine.
+    let script = concat!(include_str!("../lua/common.lua"), include_str!("../lua/claim.lua"));
+    let sha = redis.cli(&["SCRIPT", "LOAD", script]);
+    let port = redis.port.to_string();
+    let (n, clients) = (cycles.to_string(), workers.to_string());
+    let started = Instant::now();
+    let out = Command::new("redis-benchmark")
+        .args([
+            "-p", &port, "-n", &n, "-c", &clients, "-q", "EVALSHA", &sha, "3", "r", "d", "l", "0", "{b}", "60000",
+        ])
+        .output()?;
+    let rb_seconds = started.elapsed().as_secs_f64();
+    anyhow::ensure!(
+        out.status.success(),
+        "redis-benchmark: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rb_text = String::from_utf8_lossy(&out.stdout);
+    // `-q` prints "EVALSHA ...: 81234.55 requests per second, p50=..."; fall back to wall time.
+    let rb_rate = rb_text
+        .rsplit(": ")
+        .next()
+        .and_then(|t| t.split_whitespace().next())
+        .and_then(|v| v.parse::<f64>().ok())
+        .unwrap_or(cycles as f64 / rb_seconds);
+
+    let rate = cycles as f64 / elapsed.as_secs_f64();
+    println!("lease-and-complete over gRPC: {videos} videos, {workers} simulated workers, 1 coordinator process");
+    println!(
+        "  huginn:          {cycles} cycles in {:.2} s = {rate:.0} cycles/s ({done} videos done)",
+        elapsed.as_secs_f64()
+    );
+    println!("  redis-benchmark: {cycles} EVALSHA (claim script) with {workers} clients = {rb_rate:.0} calls/s");
+    println!(
+        "  ratio:           {:.3} (goal ≥ 0.3; and ≥ 5000 cycles/s)",
+        rate / rb_rate
+    );
+    println!(
+        "  postgres:        {:.3} transactions per cycle (batched lease and attempt records)",
+        commits / cycles as f64
+    );
+    println!("  coordinator peak memory (VmHWM): {:.1} MiB", peak_kib as f64 / 1024.0);
+    println!(
+        "  CPU seconds during the run: coordinator {:.2}, postgres {:.2}, redis {:.2}, simulated workers {:.2} (2 cores: {:.2} available)",
+        cpu[0],
+        cpu[1],
+        cpu[2],
+        cpu[3],
+        2.0 * elapsed.as_secs_f64()
+    );
+    drop(coordinator);
+    Ok(())
+}
+
+/// CPU seconds so far of: the coordinator, every Postgres process, Redis, this process.
+fn cpu_split(coordinator: u32, redis: u32) -> [f64; 4] {
+    [
+        cpu_seconds(coordinator),
+        cpu_seconds_of("postgres"),
+        cpu_seconds(redis),
+        cpu_seconds(std::process::id()),
+    ]
+}

@@ -81,16 +81,20 @@ impl Coordinator {
     ) -> Result<Self, huginn_store::StoreError> {
         let cluster = store.cluster()?;
         let lease_ms = settings.lease.as_millis() as i64;
+        // One lane each: under load the requests that wait while a batch is in Postgres all
+        // go in the next one. Measured (benches/lease.rs, 64 workers, 2 cores): one lane
+        // gives 0.08 transactions per cycle and 5.5k cycles/s, two 0.23 and 4.5k, four 0.31
+        // and 3.6k: Postgres's CPU per transaction is what a cycle costs.
         let leaser = {
             let (cluster, queue) = (cluster.clone(), queue.clone());
-            Batcher::spawn(4, 256, move |workers: Vec<String>| {
+            Batcher::spawn(1, 512, move |workers: Vec<String>| {
                 let (cluster, queue) = (cluster.clone(), queue.clone());
                 async move { lease_batch(&cluster, &queue, lease_ms, workers).await }
             })
         };
         let ender = {
             let cluster = cluster.clone();
-            Batcher::spawn(4, 256, move |ends: Vec<AttemptEnd>| {
+            Batcher::spawn(1, 512, move |ends: Vec<AttemptEnd>| {
                 let cluster = cluster.clone();
                 async move {
                     let n = ends.len();
