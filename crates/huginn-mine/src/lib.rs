@@ -35,6 +35,9 @@ pub enum MineError {
     Io { what: String, source: std::io::Error },
     #[error("{0}")]
     Internal(String),
+    /// The caller asked the run to stop (a worker whose lease was lost or job cancelled).
+    #[error("stopped before the end of the video, as asked")]
+    Stopped,
 }
 
 /// Counters shown while a video is mined.
@@ -142,7 +145,25 @@ impl Miner {
     }
 
     /// Mines one video. `progress` is called after each sampled frame and at the end.
-    pub fn mine(&mut self, video: &Path, mut progress: impl FnMut(&Progress)) -> Result<Mined, MineError> {
+    pub fn mine(&mut self, video: &Path, progress: impl FnMut(&Progress)) -> Result<Mined, MineError> {
+        self.mine_until(video, progress, &std::sync::atomic::AtomicBool::new(false))
+    }
+
+    /// Mines one video unless `stop` is set meanwhile: then it returns [`MineError::Stopped`]
+    /// within one frame pair's search.
+    pub fn mine_until(
+        &mut self,
+        video: &Path,
+        mut progress: impl FnMut(&Progress),
+        stop: &std::sync::atomic::AtomicBool,
+    ) -> Result<Mined, MineError> {
+        let stopped = || {
+            if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                Err(MineError::Stopped)
+            } else {
+                Ok(())
+            }
+        };
         self.model.clear_cache();
         let reader = VideoReader::open(video)?;
         let (pw, ph) = (reader.info().panorama.width, reader.info().panorama.height);
@@ -180,6 +201,7 @@ impl Miner {
             frames.push(u, pano)?;
             counters.frames_decoded += 1;
             for (t, u) in search::pairs_ending_at(u, self.config.window) {
+                stopped()?;
                 summary.frame_pairs_searched += 1;
                 let found = self.search_frame_pair(&mut frames, &signatures, t, u, FoundBy::Window, &mut summary)?;
                 counters.pairs_kept += found.len();
@@ -202,6 +224,7 @@ impl Miner {
                     if summary.propagation_calls >= self.config.propagation.budget_calls {
                         break 'rounds;
                     }
+                    stopped()?;
                     tried.insert((t, u));
                     summary.frame_pairs_searched += 1;
                     let found =

@@ -36,6 +36,7 @@ pub struct Granted {
     pub epoch: i64,
     pub attempts: i32,
     pub parameters_json: String,
+    pub parameter_set_id: i64,
 }
 
 /// How one attempt ended, and what the video becomes.
@@ -239,7 +240,7 @@ impl Cluster {
              ), opened AS (
                  INSERT INTO attempts (video_id, epoch, worker) SELECT id, current_epoch, worker FROM leased
              )
-             SELECT l.*, ps.parameters::text AS parameters
+             SELECT l.*, ps.parameters::text AS parameters, ps.id AS parameter_set_id
              FROM leased l JOIN jobs j ON j.id = l.job_id JOIN parameter_sets ps ON ps.id = j.parameter_set_id",
         )
         .bind(&ids)
@@ -266,6 +267,7 @@ impl Cluster {
                     epoch: row.try_get("current_epoch")?,
                     attempts: row.try_get("attempts")?,
                     parameters_json: row.try_get("parameters")?,
+                    parameter_set_id: row.try_get("parameter_set_id")?,
                 })
             })
             .collect()

@@ -627,6 +627,7 @@ impl pb::work_server::Work for Coordinator {
                             lease_ms: self.inner.settings.lease.as_millis() as i64,
                             parameters_json: g.parameters_json.clone(),
                             video: Some(validate::spec_of(&g.video)),
+                            parameter_set_id: g.parameter_set_id,
                         }),
                     }));
                 }

@@ -1,20 +1,78 @@
-//! The worker service.
+//! The worker: leases videos from the coordinator, fetches and mines them, commits the
+//! results to Postgres with the lease's epoch, and reports Complete or Fail.
 //!
-//! Today it finds its coordinator and follows its health: it waits (with capped exponential
-//! backoff) until the coordinator reports SERVING, then keeps checking until asked to stop.
-//! Leasing and mining videos are built on this loop.
+//! * Each of `--concurrency` slots runs one video at a time; mining runs on a blocking
+//!   thread, and each slot keeps its `Miner` (with its model sessions) across videos of the
+//!   same parameters.
+//! * While a video is mined its lease is renewed every third of the lease, with progress. On
+//!   LOST or CANCELLED the run is stopped and nothing is committed.
+//! * The commit is the store's fenced commit: a worker whose lease was taken over writes
+//!   nothing. A commit that fails for want of the database is retried with backoff for as
+//!   long as the lease lives.
+//! * SIGTERM drains: no new leases, health says NOT_SERVING, in-flight videos get
+//!   `--drain-seconds` to finish, then they are stopped and their leases released (which
+//!   does not count as an attempt).
+//! * Scratch space is a temporary folder per video, removed whatever happens.
 
+pub mod fetch;
+
+use huginn_mine::{MineConfig, MineError, Miner};
+use huginn_proto::v1 as pb;
+use pb::work_client::WorkClient;
 use std::future::Future;
-use std::time::Duration;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
 
 #[derive(Debug, Clone, clap::Parser)]
 #[command(name = "huginn-worker", version, about = "Huginn's worker.")]
 pub struct Config {
-    /// The coordinator's gRPC address.
+    /// The coordinator's gRPC address (https:// for TLS).
     #[arg(long, env = "HUGINN_COORDINATOR", default_value = "http://127.0.0.1:50051")]
     pub coordinator: String,
+    /// The worker token, if the coordinator requires one.
+    #[arg(long, env = "HUGINN_WORKER_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// A CA certificate (PEM) to trust for https://, besides the system's roots.
+    #[arg(long, env = "HUGINN_CA_CERT")]
+    pub ca_cert: Option<PathBuf>,
+    /// Where results are committed (postgres://…); needed unless --check.
+    #[arg(long, env = "HUGINN_DATABASE_URL")]
+    pub database_url: Option<String>,
+    /// How this worker is named in attempts and logs (default: host name and process id).
+    #[arg(long, env = "HUGINN_WORKER_ID")]
+    pub worker_id: Option<String>,
+    /// Videos mined at once.
+    #[arg(long, env = "HUGINN_CONCURRENCY", default_value_t = 1)]
+    pub concurrency: usize,
+    /// Folders file:// sources may be read from, separated by ':'.
+    #[arg(long, env = "HUGINN_ALLOW_ROOTS", value_delimiter = ':')]
+    pub allow_roots: Vec<PathBuf>,
+    /// Where downloads go (a folder per video, removed afterwards).
+    #[arg(long, env = "HUGINN_SCRATCH")]
+    pub scratch: Option<PathBuf>,
+    /// Largest download accepted, in MiB.
+    #[arg(long, env = "HUGINN_MAX_DOWNLOAD_MIB", default_value_t = 16384)]
+    pub max_download_mib: u64,
+    /// Longest a download may take, in seconds.
+    #[arg(long, env = "HUGINN_FETCH_TIMEOUT_SECONDS", default_value_t = 1800)]
+    pub fetch_timeout_seconds: u64,
+    /// The yt-dlp program for youtube: sources.
+    #[arg(long, env = "HUGINN_YT_DLP", default_value = "yt-dlp")]
+    pub yt_dlp: String,
+    /// Serve grpc.health.v1 here (SERVING while leasing, NOT_SERVING while draining).
+    #[arg(long, env = "HUGINN_HEALTH_LISTEN")]
+    pub health_listen: Option<SocketAddr>,
+    /// Serve Prometheus metrics here (`/metrics`).
+    #[arg(long, env = "HUGINN_METRICS_LISTEN")]
+    pub metrics_listen: Option<SocketAddr>,
+    /// On SIGTERM, how long in-flight videos get to finish before their leases are released.
+    #[arg(long, env = "HUGINN_DRAIN_SECONDS", default_value_t = 30.0)]
+    pub drain_seconds: f64,
     /// Give up if the coordinator is not serving within this many seconds.
     #[arg(long, default_value_t = 60.0)]
     pub connect_timeout: f64,
@@ -23,17 +81,38 @@ pub struct Config {
     pub check: bool,
 }
 
-/// One health check of the coordinator.
-pub async fn coordinator_status(coordinator: &str) -> anyhow::Result<ServingStatus> {
-    let endpoint = tonic::transport::Endpoint::from_shared(coordinator.to_owned())
-        .map_err(|e| anyhow::anyhow!("coordinator address {coordinator:?} is not a URL: {e}"))?
+/// YouTube ids as yt-dlp takes them (letters, digits, '-' and '_').
+pub fn youtube_id_ok(id: &str) -> bool {
+    !id.is_empty() && id.len() <= 64 && id.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+}
+
+async fn channel(config: &Config) -> anyhow::Result<tonic::transport::Channel> {
+    let mut endpoint = tonic::transport::Endpoint::from_shared(config.coordinator.clone())
+        .map_err(|e| anyhow::anyhow!("coordinator address {:?} is not a URL: {e}", config.coordinator))?
         .connect_timeout(Duration::from_secs(5))
-        .timeout(Duration::from_secs(5));
-    let mut client = HealthClient::new(endpoint.connect().await?);
-    let response = client
-        .check(HealthCheckRequest { service: String::new() })
-        .await?
-        .into_inner();
+        .timeout(Duration::from_secs(60));
+    if config.coordinator.starts_with("https://") {
+        let mut tls = tonic::transport::ClientTlsConfig::new().with_enabled_roots();
+        if let Some(ca) = &config.ca_cert {
+            let pem = std::fs::read(ca).map_err(|e| anyhow::anyhow!("cannot read {}: {e}", ca.display()))?;
+            tls = tls.ca_certificate(tonic::transport::Certificate::from_pem(pem));
+        }
+        endpoint = endpoint.tls_config(tls)?;
+    }
+    Ok(endpoint.connect_lazy())
+}
+
+/// One health check of the coordinator.
+pub async fn coordinator_status(config: &Config) -> anyhow::Result<ServingStatus> {
+    let channel = channel(config).await?;
+    let mut client = HealthClient::new(channel);
+    let response = tokio::time::timeout(
+        Duration::from_secs(5),
+        client.check(HealthCheckRequest { service: String::new() }),
+    )
+    .await
+    .map_err(|_| anyhow::anyhow!("no answer within 5 s"))??
+    .into_inner();
     Ok(ServingStatus::try_from(response.status).unwrap_or(ServingStatus::Unknown))
 }
 
@@ -42,7 +121,7 @@ async fn wait_until_serving(config: &Config) -> anyhow::Result<()> {
     let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(config.connect_timeout);
     let mut delay = Duration::from_millis(100);
     loop {
-        let last = match coordinator_status(&config.coordinator).await {
+        let last = match coordinator_status(config).await {
             Ok(ServingStatus::Serving) => return Ok(()),
             Ok(status) => format!("status {status:?}"),
             Err(e) => format!("{e}"),
@@ -60,27 +139,431 @@ async fn wait_until_serving(config: &Config) -> anyhow::Result<()> {
     }
 }
 
+#[derive(Clone)]
+struct Token(Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
+
+impl tonic::service::Interceptor for Token {
+    fn call(&mut self, mut request: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        if let Some(t) = &self.0 {
+            request.metadata_mut().insert("authorization", t.clone());
+        }
+        Ok(request)
+    }
+}
+
+type Work = WorkClient<tonic::service::interceptor::InterceptedService<tonic::transport::Channel, Token>>;
+
+/// What every slot shares.
+struct Shared {
+    work: Work,
+    store: huginn_store::Store,
+    worker_id: String,
+    fetch: fetch::FetchSettings,
+    scratch: PathBuf,
+    /// Set on SIGTERM: lease no more.
+    draining: AtomicBool,
+    /// Set when the drain's grace period is over: stop and release what is in flight.
+    abandon: AtomicBool,
+}
+
 pub async fn run(config: Config, shutdown: impl Future<Output = ()>) -> anyhow::Result<()> {
     wait_until_serving(&config).await?;
     println!("huginn-worker: coordinator {} is serving", config.coordinator);
     if config.check {
         return Ok(());
     }
+    let url = config.database_url.clone().ok_or_else(|| {
+        anyhow::anyhow!("set HUGINN_DATABASE_URL (or --database-url): the worker commits results there")
+    })?;
+    let store = huginn_store::Store::connect(&url)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot connect to the database: {e}"))?;
+    let token = match &config.token {
+        Some(t) => Some(
+            format!("Bearer {t}")
+                .parse()
+                .map_err(|_| anyhow::anyhow!("the worker token has characters a header cannot carry"))?,
+        ),
+        None => None,
+    };
+    let work = WorkClient::with_interceptor(channel(&config).await?, Token(token));
+    let worker_id = config.worker_id.clone().unwrap_or_else(|| {
+        let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+            .map(|h| h.trim().to_owned())
+            .unwrap_or_else(|_| "worker".into());
+        format!("{host}-{}", std::process::id())
+    });
+    let scratch = config.scratch.clone().unwrap_or_else(std::env::temp_dir);
+    std::fs::create_dir_all(&scratch).map_err(|e| anyhow::anyhow!("scratch folder {}: {e}", scratch.display()))?;
+    if let Some(addr) = config.metrics_listen {
+        metrics_exporter_prometheus::PrometheusBuilder::new()
+            .with_http_listener(addr)
+            .install()
+            .map_err(|e| anyhow::anyhow!("cannot serve metrics on {addr}: {e}"))?;
+    }
+    let (reporter, health) = tonic_health::server::health_reporter();
+    reporter
+        .set_service_status("", tonic_health::ServingStatus::Serving)
+        .await;
+    if let Some(addr) = config.health_listen {
+        let listener = tokio::net::TcpListener::bind(addr)
+            .await
+            .map_err(|e| anyhow::anyhow!("cannot listen on {addr}: {e}"))?;
+        tokio::spawn(
+            tonic::transport::Server::builder()
+                .add_service(health)
+                .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)),
+        );
+    }
+    let shared = Arc::new(Shared {
+        work,
+        store,
+        worker_id: worker_id.clone(),
+        fetch: fetch::FetchSettings {
+            allow_roots: config.allow_roots.clone(),
+            max_bytes: config.max_download_mib.saturating_mul(1024 * 1024),
+            timeout: Duration::from_secs(config.fetch_timeout_seconds),
+            yt_dlp: config.yt_dlp.clone(),
+        },
+        scratch,
+        draining: AtomicBool::new(false),
+        abandon: AtomicBool::new(false),
+    });
+    tracing::info!(worker = %worker_id, concurrency = config.concurrency, "leasing");
+    let mut slots = tokio::task::JoinSet::new();
+    for slot in 0..config.concurrency.max(1) {
+        slots.spawn(slot_loop(shared.clone(), slot));
+    }
     tokio::pin!(shutdown);
-    let mut tick = tokio::time::interval(Duration::from_secs(10));
+    tokio::select! {
+        _ = &mut shutdown => {}
+        _ = async { while slots.join_next().await.is_some() {} } => {
+            anyhow::bail!("every slot stopped");
+        }
+    }
+    tracing::info!(grace_s = config.drain_seconds, "draining: no new leases");
+    reporter
+        .set_service_status("", tonic_health::ServingStatus::NotServing)
+        .await;
+    shared.draining.store(true, Ordering::SeqCst);
+    let grace = Duration::from_secs_f64(config.drain_seconds.max(0.0));
+    let finished = tokio::time::timeout(grace, async { while slots.join_next().await.is_some() {} }).await;
+    if finished.is_err() {
+        tracing::warn!("grace period over: stopping in-flight videos and releasing their leases");
+        shared.abandon.store(true, Ordering::SeqCst);
+        while slots.join_next().await.is_some() {}
+    }
+    tracing::info!("drained");
+    Ok(())
+}
+
+/// One slot: lease, mine, report, until draining.
+async fn slot_loop(shared: Arc<Shared>, slot: usize) {
+    let mut miner: Option<(MineConfig, Miner)> = None;
+    let mut backoff = Duration::from_millis(200);
+    while !shared.draining.load(Ordering::SeqCst) {
+        let request = pb::LeaseRequest {
+            worker_id: shared.worker_id.clone(),
+            wait_ms: 2000,
+        };
+        let assignment = match shared.work.clone().lease(request).await {
+            Ok(r) => {
+                backoff = Duration::from_millis(200);
+                r.into_inner().assignment
+            }
+            Err(e) => {
+                tracing::warn!(slot, "lease: {} ({:?}); retrying in {backoff:?}", e.message(), e.code());
+                tokio::time::sleep(backoff).await;
+                backoff = (backoff * 2).min(Duration::from_secs(10));
+                continue;
+            }
+        };
+        let Some(a) = assignment else { continue };
+        let span = tracing::info_span!("video", video_id = %a.video_id, epoch = a.epoch, job_id = a.job_id);
+        let _ = &span;
+        miner = process(&shared, a, miner).await;
+    }
+}
+
+/// How one attempt ended, as far as the worker is concerned.
+enum Ending {
+    Committed,
+    Failed {
+        retryable: bool,
+        error: String,
+    },
+    /// The lease was lost or the job cancelled: report nothing.
+    Gone,
+    /// Stopped by the drain: hand the lease back.
+    Released,
+}
+
+async fn process(
+    shared: &Arc<Shared>,
+    a: pb::Assignment,
+    miner: Option<(MineConfig, Miner)>,
+) -> Option<(MineConfig, Miner)> {
+    let started = Instant::now();
+    let lease = pb::LeaseRef {
+        video_id: a.video_id.clone(),
+        epoch: a.epoch,
+        worker_id: shared.worker_id.clone(),
+    };
+    tracing::info!(video_id = %a.video_id, epoch = a.epoch, attempt = a.attempt, "leased");
+    let stop = Arc::new(AtomicBool::new(false));
+    let lost = Arc::new(AtomicBool::new(false));
+    let progress = Arc::new([AtomicU64::new(0), AtomicU64::new(0), AtomicU64::new(0)]);
+    let renewer = tokio::spawn(renew_loop(
+        shared.clone(),
+        lease.clone(),
+        Duration::from_millis((a.lease_ms.max(300) / 3) as u64),
+        stop.clone(),
+        lost.clone(),
+        progress.clone(),
+    ));
+    let (ending, miner) = attempt(shared, &a, miner, &stop, &lost, &progress).await;
+    renewer.abort();
+    let mut work = shared.work.clone();
+    match ending {
+        Ending::Committed => {
+            metrics::counter!("huginn_worker_videos_done_total").increment(1);
+            metrics::histogram!("huginn_worker_video_seconds").record(started.elapsed().as_secs_f64());
+            if let Err(e) = work.complete(pb::CompleteRequest { lease: Some(lease) }).await {
+                tracing::warn!(video_id = %a.video_id, "complete: {}", e.message());
+            } else {
+                tracing::info!(video_id = %a.video_id, seconds = started.elapsed().as_secs_f64(), "done");
+            }
+        }
+        Ending::Failed { retryable, error } => {
+            metrics::counter!("huginn_worker_videos_failed_total", "retryable" => retryable.to_string()).increment(1);
+            tracing::warn!(video_id = %a.video_id, retryable, %error, "failed");
+            let request = pb::FailRequest {
+                lease: Some(lease),
+                retryable,
+                error,
+            };
+            if let Err(e) = work.fail(request).await {
+                tracing::warn!(video_id = %a.video_id, "fail: {}", e.message());
+            }
+        }
+        Ending::Released => {
+            if let Err(e) = work.release(pb::ReleaseRequest { lease: Some(lease) }).await {
+                tracing::warn!(video_id = %a.video_id, "release: {}", e.message());
+            } else {
+                tracing::info!(video_id = %a.video_id, "released unfinished");
+            }
+        }
+        Ending::Gone => tracing::warn!(video_id = %a.video_id, "lease lost or job cancelled: nothing committed"),
+    }
+    miner
+}
+
+async fn attempt(
+    shared: &Arc<Shared>,
+    a: &pb::Assignment,
+    miner: Option<(MineConfig, Miner)>,
+    stop: &Arc<AtomicBool>,
+    lost: &Arc<AtomicBool>,
+    progress: &Arc<[AtomicU64; 3]>,
+) -> (Ending, Option<(MineConfig, Miner)>) {
+    let config: MineConfig = match serde_json::from_str(&a.parameters_json) {
+        Ok(c) => c,
+        Err(e) => {
+            return (
+                Ending::Failed {
+                    retryable: false,
+                    error: format!("the job's parameters are not a mining configuration this worker knows: {e}"),
+                },
+                miner,
+            );
+        }
+    };
+    // Removed when this function returns, whatever happened.
+    let scratch = match tempfile::Builder::new()
+        .prefix("huginn-video-")
+        .tempdir_in(&shared.scratch)
+    {
+        Ok(d) => d,
+        Err(e) => {
+            return (
+                Ending::Failed {
+                    retryable: true,
+                    error: format!("no scratch space in {}: {e}", shared.scratch.display()),
+                },
+                miner,
+            );
+        }
+    };
+    let fetched = match fetch::fetch(&a.source_uri, &a.video_id, scratch.path(), &shared.fetch).await {
+        Ok(f) => f,
+        Err(e) => {
+            metrics::counter!("huginn_worker_fetch_errors_total").increment(1);
+            return (
+                Ending::Failed {
+                    retryable: e.retryable,
+                    error: e.message,
+                },
+                miner,
+            );
+        }
+    };
+    tracing::debug!(video_id = %a.video_id, bytes = fetched.downloaded_bytes, "fetched");
+
+    // Mining is CPU work: on a blocking thread, with the slot's miner moved in and out.
+    let (path, stop_flag, counters) = (fetched.path.clone(), stop.clone(), progress.clone());
+    let result = tokio::task::spawn_blocking(move || {
+        let mut miner = match miner {
+            Some((c, m)) if c == config => m,
+            _ => match Miner::new(config.clone()) {
+                Ok(m) => m,
+                Err(e) => return (Err(e), None),
+            },
+        };
+        let mut seen = huginn_mine::Progress::default();
+        let result = miner.mine_until(
+            &path,
+            |p| {
+                metrics::counter!("huginn_worker_frames_decoded_total")
+                    .increment((p.frames_decoded - seen.frames_decoded) as u64);
+                metrics::counter!("huginn_worker_model_calls_total")
+                    .increment((p.pairs_evaluated - seen.pairs_evaluated) as u64);
+                seen = *p;
+                counters[0].store(p.frames_decoded as u64, Ordering::Relaxed);
+                counters[1].store(p.pairs_evaluated as u64, Ordering::Relaxed);
+                counters[2].store(p.pairs_kept as u64, Ordering::Relaxed);
+            },
+            &stop_flag,
+        );
+        (result, Some((config, miner)))
+    });
+    let abandon = async {
+        while !shared.abandon.load(Ordering::SeqCst) {
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        stop.store(true, Ordering::SeqCst);
+    };
+    tokio::pin!(result);
+    let joined = tokio::select! {
+        r = &mut result => r,
+        _ = abandon => result.await,
+    };
+    let (mined, miner) = match joined {
+        Ok(pair) => pair,
+        Err(e) => {
+            return (
+                Ending::Failed {
+                    retryable: true,
+                    error: format!("the mining thread died: {e}"),
+                },
+                None,
+            );
+        }
+    };
+    let mined = match mined {
+        Ok(m) => m,
+        Err(MineError::Stopped) => {
+            let ending = if lost.load(Ordering::SeqCst) {
+                Ending::Gone
+            } else {
+                Ending::Released
+            };
+            return (ending, miner);
+        }
+        Err(e) => {
+            let retryable = match &e {
+                MineError::Media(m) => m.is_retryable(),
+                MineError::Io { .. } => true,
+                _ => false,
+            };
+            return (
+                Ending::Failed {
+                    retryable,
+                    error: e.to_string(),
+                },
+                miner,
+            );
+        }
+    };
+    // No check of `lost` here on purpose: the store's fence is the one that decides, and a
+    // refused commit is counted where operators look (videos.stale_commits).
+    metrics::counter!("huginn_worker_pairs_kept_total").increment(mined.pairs.len() as u64);
+    let results = huginn_store::VideoResults {
+        parameter_set_id: a.parameter_set_id,
+        frames: mined.frames,
+        pairs: mined.pairs,
+        frame_pairs: mined.frame_pairs,
+        summary: serde_json::to_value(&mined.summary).unwrap_or_default(),
+    };
+    let fence = huginn_store::Lease {
+        video_id: a.video_id.clone(),
+        epoch: a.epoch,
+    };
+    // The database may be restarting: retry while the lease lives.
+    let mut delay = Duration::from_millis(250);
     loop {
-        tokio::select! {
-            _ = &mut shutdown => {
-                tracing::info!("stopping");
-                return Ok(());
+        match shared.store.commit(&fence, &results).await {
+            Ok(receipt) => {
+                tracing::info!(video_id = %a.video_id, pairs = receipt.pairs, frames = receipt.frames, "committed");
+                return (Ending::Committed, miner);
             }
-            _ = tick.tick() => {
-                match coordinator_status(&config.coordinator).await {
-                    Ok(ServingStatus::Serving) => {}
-                    Ok(status) => tracing::warn!(?status, "coordinator is not serving"),
-                    Err(e) => tracing::warn!(error = %e, "coordinator unreachable"),
+            Err(huginn_store::StoreError::StaleEpoch { current, .. }) => {
+                metrics::counter!("huginn_worker_stale_commits_total").increment(1);
+                tracing::warn!(video_id = %a.video_id, epoch = a.epoch, current, "commit refused: a newer lease holds the video");
+                return (Ending::Gone, miner);
+            }
+            Err(e @ huginn_store::StoreError::InvalidRow { .. }) => {
+                return (
+                    Ending::Failed {
+                        retryable: false,
+                        error: e.to_string(),
+                    },
+                    miner,
+                );
+            }
+            Err(e) => {
+                if lost.load(Ordering::SeqCst) || shared.abandon.load(Ordering::SeqCst) {
+                    return (Ending::Gone, miner);
                 }
+                tracing::warn!(video_id = %a.video_id, "commit failed ({e}); retrying in {delay:?}");
+                tokio::time::sleep(delay).await;
+                delay = (delay * 2).min(Duration::from_secs(5));
             }
+        }
+    }
+}
+
+/// Renews the lease with progress until aborted; on LOST or CANCELLED, stops the run.
+async fn renew_loop(
+    shared: Arc<Shared>,
+    lease: pb::LeaseRef,
+    every: Duration,
+    stop: Arc<AtomicBool>,
+    lost: Arc<AtomicBool>,
+    progress: Arc<[AtomicU64; 3]>,
+) {
+    let mut work = shared.work.clone();
+    loop {
+        tokio::time::sleep(every).await;
+        let request = pb::RenewRequest {
+            lease: Some(lease.clone()),
+            progress: Some(pb::Progress {
+                frames_decoded: progress[0].load(Ordering::Relaxed),
+                pairs_evaluated: progress[1].load(Ordering::Relaxed),
+                pairs_kept: progress[2].load(Ordering::Relaxed),
+            }),
+        };
+        match work.renew(request).await {
+            Ok(r) => match pb::RenewStatus::try_from(r.into_inner().status) {
+                Ok(pb::RenewStatus::Ok) => {}
+                status => {
+                    tracing::warn!(video_id = %lease.video_id, ?status, "lease gone: stopping");
+                    lost.store(true, Ordering::SeqCst);
+                    stop.store(true, Ordering::SeqCst);
+                    return;
+                }
+            },
+            // The coordinator may be restarting; the lease lives until its deadline.
+            Err(e) => tracing::warn!(video_id = %lease.video_id, "renew: {}", e.message()),
         }
     }
 }

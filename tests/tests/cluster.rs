@@ -1,0 +1,352 @@
+//! The whole cluster as real processes on 127.0.0.1: a private Redis, a fresh Postgres
+//! database, a coordinator and workers mining synthetic 360° videos — and what happens when
+//! workers are killed, paused, or told to stop.
+
+use huginn_tests::{PostgresDatabase, RedisServer, Running, binary, start, start_coordinator};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+/// Fast mining parameters: few frames, small views, no refinement or propagation.
+const FAST: &str =
+    "rate_fps = 2.0\nsize_px = 256\nwindow = 4\n[refine]\nenabled = false\n[propagation]\nenabled = false\n";
+
+fn huginn(args: &[&str]) -> String {
+    let out = Command::new(binary("huginn")).args(args).output().expect("run huginn");
+    assert!(
+        out.status.success(),
+        "huginn {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// `n` synthetic street videos of `seconds` each, named v00.mp4, v01.mp4, …
+fn synth_videos(dir: &Path, n: usize, seconds: f64) -> Vec<PathBuf> {
+    (0..n)
+        .map(|i| {
+            let out = dir.join(format!("synth{i}"));
+            huginn(&[
+                "synth",
+                "--out",
+                out.to_str().unwrap(),
+                "--seconds",
+                &seconds.to_string(),
+                "--fps",
+                "10",
+                "--width",
+                "512",
+                "--seed",
+                &(i as u64 + 3).to_string(),
+                "--scene",
+                "street",
+            ]);
+            let path = dir.join(format!("v{i:02}.mp4"));
+            std::fs::rename(out.join("video.mp4"), &path).unwrap();
+            path
+        })
+        .collect()
+}
+
+struct Cluster {
+    redis: RedisServer,
+    db: PostgresDatabase,
+    coordinator: Running,
+    url: String,
+    dir: tempfile::TempDir,
+    workers: Vec<(String, Running)>,
+}
+
+impl Cluster {
+    fn start(coordinator_flags: &[&str]) -> Self {
+        let (redis, db) = (RedisServer::start(), PostgresDatabase::create("cluster"));
+        let (coordinator, url) = start_coordinator(&db.url(), &redis.url(), coordinator_flags);
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("fast.toml"), FAST).unwrap();
+        Cluster {
+            redis,
+            db,
+            coordinator,
+            url,
+            dir,
+            workers: Vec::new(),
+        }
+    }
+
+    fn add_worker(&mut self, name: &str, extra: &[&str]) {
+        let mut cmd = Command::new(binary("huginn-worker"));
+        cmd.args([
+            "--coordinator",
+            &self.url,
+            "--database-url",
+            &self.db.url(),
+            "--worker-id",
+            name,
+        ])
+        .arg("--allow-roots")
+        .arg(self.dir.path())
+        .args(extra)
+        .env(
+            "HUGINN_LOG",
+            std::env::var("HUGINN_TEST_LOG").unwrap_or_else(|_| "warn".into()),
+        );
+        let running = start(cmd);
+        assert!(running.first_line.contains("is serving"), "{:?}", running.first_line);
+        self.workers.push((name.to_owned(), running));
+    }
+
+    fn worker(&mut self, name: &str) -> &mut Running {
+        &mut self
+            .workers
+            .iter_mut()
+            .find(|(n, _)| n == name)
+            .expect("a worker of that name")
+            .1
+    }
+
+    fn submit(&self, videos: &[PathBuf]) {
+        let mut args = vec!["submit".to_owned()];
+        args.extend(videos.iter().map(|v| v.display().to_string()));
+        args.extend([
+            "--config".into(),
+            self.dir.path().join("fast.toml").display().to_string(),
+        ]);
+        args.extend([
+            "--coordinator".into(),
+            self.url.clone(),
+            "--key".into(),
+            "cluster-test".into(),
+        ]);
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        huginn(&refs);
+    }
+
+    /// Waits until `sql` answers `expected`.
+    fn wait_for(&self, sql: &str, expected: &str, timeout: Duration) {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let got = self.db.query(sql);
+            if got == expected {
+                return;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "after {timeout:?}, {sql:?} gives {got:?}, not {expected:?}"
+            );
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+
+    /// The worker holding a running attempt, once there is one.
+    fn wait_for_running_attempt(&self) -> (String, String) {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            let got = self.db.query(
+                "SELECT video_id || ' ' || worker FROM attempts WHERE outcome = 'running' ORDER BY started_at LIMIT 1",
+            );
+            if let Some((v, w)) = got.split_once(' ') {
+                return (v.to_owned(), w.to_owned());
+            }
+            assert!(Instant::now() < deadline, "no video was leased within 60 s");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Checks the tables after every video is done: once each, pairs present, no duplicates.
+    fn assert_done_once_with_pairs(&self, n: usize) {
+        assert_eq!(
+            self.db.query("SELECT count(*) FROM videos WHERE state = 'done'"),
+            n.to_string()
+        );
+        assert_eq!(
+            self.db.query(
+                "SELECT count(*) FROM videos WHERE committed_epoch IS NOT NULL AND committed_epoch = current_epoch"
+            ),
+            n.to_string(),
+            "every video's stored results are its latest lease's"
+        );
+        assert_eq!(
+            self.db.query("SELECT count(*) FROM (SELECT video_id FROM attempts WHERE outcome = 'completed' GROUP BY video_id HAVING count(*) > 1) d"),
+            "0",
+            "no video completed twice"
+        );
+        assert_eq!(
+            self.db.query(
+                "SELECT count(*) FROM videos v WHERE NOT EXISTS (SELECT 1 FROM pairs p WHERE p.video_id = v.id)"
+            ),
+            "0",
+            "every video has pairs"
+        );
+        assert_eq!(
+            self.db
+                .query("SELECT count(*) - count(DISTINCT (video_id, frame_a, frame_b, view_a, view_b)) FROM pairs"),
+            "0"
+        );
+        assert_eq!(
+            self.db.query("SELECT count(*) FROM videos WHERE pair_count <> (SELECT count(*) FROM pairs p WHERE p.video_id = videos.id)"),
+            "0",
+            "pair counts agree with the rows"
+        );
+    }
+}
+
+fn signal(running: &Running, sig: &str) {
+    let status = Command::new("kill")
+        .args([sig, &running.child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+}
+
+#[test]
+fn twelve_videos_over_three_workers_are_each_done_exactly_once() {
+    let mut c = Cluster::start(&[]);
+    let videos = synth_videos(c.dir.path(), 12, 3.0);
+    for name in ["w1", "w2", "w3"] {
+        c.add_worker(name, &[]);
+    }
+    c.submit(&videos);
+    c.wait_for(
+        "SELECT count(*) FROM videos WHERE state = 'done'",
+        "12",
+        Duration::from_secs(240),
+    );
+    c.assert_done_once_with_pairs(12);
+    let workers = c.db.query("SELECT count(DISTINCT worker) FROM attempts");
+    let pairs = c.db.query("SELECT count(*) FROM pairs");
+    println!("12 videos, 3 workers: all done once, {pairs} pairs, {workers} workers took part");
+    // The job is finished as clients see it.
+    let status = huginn(&["status", "1", "--coordinator", &c.url, "--json"]);
+    assert!(status.contains("\"state\":\"finished\""), "{status}");
+}
+
+#[test]
+fn a_worker_killed_mid_video_loses_nothing() {
+    let mut c = Cluster::start(&["--lease-seconds", "2", "--backoff-base-seconds", "0.2"]);
+    let videos = synth_videos(c.dir.path(), 2, 16.0);
+    c.add_worker("w1", &[]);
+    c.add_worker("w2", &[]);
+    c.submit(&videos);
+    let (video, worker) = c.wait_for_running_attempt();
+    std::thread::sleep(Duration::from_millis(300));
+    let victim = c.worker(&worker);
+    victim.child.kill().unwrap();
+    victim.child.wait().unwrap();
+    c.wait_for(
+        "SELECT count(*) FROM videos WHERE state = 'done'",
+        "2",
+        Duration::from_secs(240),
+    );
+    c.assert_done_once_with_pairs(2);
+    let history = c.db.query(&format!(
+        "SELECT string_agg(outcome, ',' ORDER BY epoch) FROM attempts WHERE video_id = '{video}'"
+    ));
+    let lost = c.db.query("SELECT count(*) FROM attempts WHERE outcome = 'lost'");
+    println!(
+        "kill -9 of {worker} on {video}: attempts {history}; 0 videos lost, 0 duplicated, {lost} leases reclaimed"
+    );
+    assert!(
+        history.starts_with("lost") && history.ends_with("completed"),
+        "{history}"
+    );
+}
+
+#[test]
+fn a_paused_worker_is_fenced_out_and_the_newer_result_stands() {
+    let mut c = Cluster::start(&["--lease-seconds", "2", "--backoff-base-seconds", "0.2"]);
+    let videos = synth_videos(c.dir.path(), 1, 16.0);
+    c.add_worker("w1", &[]);
+    c.add_worker("w2", &[]);
+    c.submit(&videos);
+    let (video, worker) = c.wait_for_running_attempt();
+    signal(c.worker(&worker), "-STOP");
+    c.wait_for(
+        "SELECT count(*) FROM videos WHERE state = 'done'",
+        "1",
+        Duration::from_secs(240),
+    );
+    let winner = c.db.query(&format!(
+        "SELECT worker FROM attempts WHERE video_id = '{video}' AND outcome = 'completed'"
+    ));
+    assert_ne!(winner, worker);
+    signal(c.worker(&worker), "-CONT");
+    // Give the paused worker time to wake, hear LOST or try its commit.
+    std::thread::sleep(Duration::from_secs(4));
+    c.assert_done_once_with_pairs(1);
+    let stale = c.db.query("SELECT stale_commits FROM videos");
+    println!(
+        "SIGSTOP of {worker} past its lease: {winner} finished; stale commits rejected: {stale}; stored results are the newer lease's"
+    );
+    assert_eq!(
+        c.db.query(&format!(
+            "SELECT outcome FROM attempts WHERE video_id = '{video}' AND worker = '{worker}'"
+        )),
+        "lost"
+    );
+    assert!(
+        c.worker(&worker).child.try_wait().unwrap().is_none(),
+        "the paused worker carries on"
+    );
+}
+
+#[test]
+fn a_corrupt_video_fails_with_its_error_while_the_others_finish() {
+    let mut c = Cluster::start(&["--max-attempts", "2", "--backoff-base-seconds", "0.2"]);
+    let mut videos = synth_videos(c.dir.path(), 3, 3.0);
+    let corrupt = c.dir.path().join("corrupt.mp4");
+    std::fs::write(&corrupt, b"\x00\x00\x00\x18ftypmp42 this is not a video at all").unwrap();
+    videos.push(corrupt);
+    c.add_worker("w1", &[]);
+    c.add_worker("w2", &[]);
+    c.submit(&videos);
+    c.wait_for(
+        "SELECT count(*) FROM videos WHERE state IN ('done', 'dead', 'failed')",
+        "4",
+        Duration::from_secs(240),
+    );
+    assert_eq!(c.db.query("SELECT count(*) FROM videos WHERE state = 'done'"), "3");
+    let dead = huginn(&["dead", "--coordinator", &c.url]);
+    println!("corrupt video: {}", dead.trim());
+    assert!(dead.contains("corrupt.mp4") && dead.contains("corrupt.mp4"), "{dead}");
+    assert_eq!(
+        c.db.query("SELECT count(*) FROM videos WHERE last_error LIKE '%corrupt.mp4%'"),
+        "1"
+    );
+}
+
+#[test]
+fn sigterm_drains_in_flight_work() {
+    let mut c = Cluster::start(&[]);
+    let videos = synth_videos(c.dir.path(), 1, 8.0);
+    c.add_worker("w1", &["--drain-seconds", "120"]);
+    c.submit(&videos);
+    c.wait_for_running_attempt();
+    let w = c.worker("w1");
+    let status = w
+        .terminate(Duration::from_secs(150))
+        .expect("the worker exits after draining");
+    assert!(status.success(), "{status:?}");
+    // It finished the video before exiting.
+    assert_eq!(c.db.query("SELECT state FROM videos"), "done");
+    c.assert_done_once_with_pairs(1);
+    println!("SIGTERM during a video: finished it, then exited");
+}
+
+#[test]
+fn a_drain_past_its_grace_hands_the_lease_back_uncounted() {
+    let mut c = Cluster::start(&[]);
+    let videos = synth_videos(c.dir.path(), 1, 30.0);
+    c.add_worker("w1", &["--drain-seconds", "0.5"]);
+    c.submit(&videos);
+    c.wait_for_running_attempt();
+    std::thread::sleep(Duration::from_millis(500));
+    let status = c.worker("w1").terminate(Duration::from_secs(60)).expect("exits");
+    assert!(status.success(), "{status:?}");
+    assert_eq!(c.db.query("SELECT state, attempts FROM videos"), "queued|0");
+    assert_eq!(c.db.query("SELECT outcome FROM attempts"), "released");
+    // Another worker takes it up from the queue.
+    c.add_worker("w2", &[]);
+    c.wait_for("SELECT state FROM videos", "done", Duration::from_secs(240));
+    c.assert_done_once_with_pairs(1);
+    let _ = (&c.redis, &c.coordinator);
+}
