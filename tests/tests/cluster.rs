@@ -350,3 +350,48 @@ fn a_drain_past_its_grace_hands_the_lease_back_uncounted() {
     c.assert_done_once_with_pairs(1);
     let _ = (&c.redis, &c.coordinator);
 }
+
+#[test]
+fn the_tunnel_video_mined_through_the_cluster_gives_the_pairs_of_huginn_mine() {
+    let mut c = Cluster::start(&[]);
+    let tunnel = c.dir.path().join("lhc_tunnel_pano.webm");
+    std::fs::copy(huginn_tests::shared_media("lhc_tunnel_pano.webm"), &tunnel).unwrap();
+    c.add_worker("w1", &[]);
+    c.submit(std::slice::from_ref(&tunnel));
+    c.wait_for("SELECT state FROM videos", "done", Duration::from_secs(240));
+    // The same parameters in one process, into a second database.
+    let local = PostgresDatabase::create("local");
+    huginn(&[
+        "mine",
+        tunnel.to_str().unwrap(),
+        "--db",
+        &local.url(),
+        "--config",
+        c.dir.path().join("fast.toml").to_str().unwrap(),
+    ]);
+    let pairs = "SELECT frame_a, frame_b, view_a, view_b, round(rotation_deg::numeric, 2), found_by FROM pairs ORDER BY 1, 2, 3, 4";
+    let (cluster, alone) = (c.db.query(pairs), local.query(pairs));
+    println!(
+        "lhc tunnel: {} pairs through the cluster, {} with huginn mine",
+        cluster.lines().count(),
+        alone.lines().count()
+    );
+    assert!(cluster.lines().count() > 20);
+    assert_eq!(cluster, alone, "the same pairs with the same rotations");
+}
+
+#[test]
+fn a_redis_restart_mid_run_loses_nothing() {
+    let mut c = Cluster::start(&["--reconcile-interval-s", "1", "--lease-seconds", "3"]);
+    let videos = synth_videos(c.dir.path(), 6, 6.0);
+    c.add_worker("w1", &[]);
+    c.add_worker("w2", &[]);
+    c.submit(&videos);
+    c.wait_for_running_attempt();
+    // Everything Redis held is gone: queue, leases, scripts.
+    c.redis.restart();
+    c.wait_for("SELECT count(*) FROM videos WHERE state = 'done'", "6", Duration::from_secs(240));
+    c.assert_done_once_with_pairs(6);
+    let lost = c.db.query("SELECT count(*) FROM attempts WHERE outcome = 'lost'");
+    println!("Redis restarted mid-run: 6 of 6 videos done, 0 lost, {lost} leases re-made after the restart");
+}

@@ -72,12 +72,16 @@ pub struct MigrateArgs {
 /// The embedded default for one machine: a SQLite file in the working folder.
 pub const DEFAULT_DB: &str = "sqlite:huginn.db";
 
-/// Runs an async store operation from the synchronous command line.
+/// Runs an async operation from the synchronous command line. One runtime for the whole
+/// process: a Postgres pool made in one runtime dies with it, so a runtime per call would
+/// break every later query.
 fn block_on<F: std::future::Future>(future: F) -> anyhow::Result<F::Output> {
-    Ok(tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?
-        .block_on(future))
+    static RUNTIME: std::sync::OnceLock<tokio::runtime::Runtime> = std::sync::OnceLock::new();
+    if RUNTIME.get().is_none() {
+        let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+        let _ = RUNTIME.set(runtime);
+    }
+    Ok(RUNTIME.get().expect("set above").block_on(future))
 }
 
 fn migrate(args: &MigrateArgs) -> anyhow::Result<()> {
