@@ -5,7 +5,7 @@
 //! README.md builds them first (`cargo build --workspace --bins`).
 
 use std::io::{BufRead, BufReader};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -293,4 +293,110 @@ pub fn cpu_seconds_of(name: &str) -> f64 {
         .filter(|pid| std::fs::read_to_string(format!("/proc/{pid}/comm")).is_ok_and(|c| c.trim() == name))
         .map(cpu_seconds)
         .sum()
+}
+
+/// A private Postgres server (its own data folder and port), for tests that stop and start
+/// the database under a running cluster. Run as the `postgres` user when the tests run as
+/// root, since Postgres refuses to run as root.
+pub struct PrivatePostgres {
+    pub port: u16,
+    dir: PathBuf,
+}
+
+impl PrivatePostgres {
+    fn bin(name: &str) -> PathBuf {
+        let root = PathBuf::from("/usr/lib/postgresql");
+        let mut versions: Vec<PathBuf> = std::fs::read_dir(&root)
+            .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).collect())
+            .unwrap_or_default();
+        versions.sort();
+        versions
+            .last()
+            .map(|v| v.join("bin").join(name))
+            .unwrap_or_else(|| PathBuf::from(name))
+    }
+
+    fn as_owner(program: &Path) -> Command {
+        let is_root = Command::new("id")
+            .arg("-u")
+            .output()
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim() == "0")
+            .unwrap_or(false);
+        if is_root {
+            let mut c = Command::new("runuser");
+            c.args(["-u", "postgres", "--"]).arg(program);
+            c
+        } else {
+            Command::new(program)
+        }
+    }
+
+    pub fn start() -> Self {
+        let port = free_port();
+        let dir = std::env::temp_dir().join(format!("huginn-pg-{}-{port}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("scratch folder for Postgres");
+        let _ = Command::new("chown").arg("postgres").arg(&dir).status();
+        let status = Self::as_owner(&Self::bin("initdb"))
+            .arg("-D")
+            .arg(dir.join("data"))
+            .args(["-A", "trust", "-U", "postgres"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .expect("initdb");
+        assert!(status.success(), "initdb failed");
+        let pg = PrivatePostgres { port, dir };
+        pg.up();
+        pg
+    }
+
+    fn up(&self) {
+        let options = format!(
+            "-p {} -k {} -c listen_addresses=127.0.0.1 -c fsync=off",
+            self.port,
+            self.dir.display()
+        );
+        let status = Self::as_owner(&Self::bin("pg_ctl"))
+            .arg("-D")
+            .arg(self.dir.join("data"))
+            .args(["-o", &options, "-l"])
+            .arg(self.dir.join("log"))
+            .args(["-w", "start"])
+            .stdout(Stdio::null())
+            .status()
+            .expect("pg_ctl start");
+        assert!(status.success(), "pg_ctl start failed");
+    }
+
+    /// Stops the server (connections are cut), waits `down`, starts it again.
+    pub fn restart(&self, down: Duration) {
+        self.stop("fast");
+        std::thread::sleep(down);
+        self.up();
+    }
+
+    fn stop(&self, mode: &str) {
+        let _ = Self::as_owner(&Self::bin("pg_ctl"))
+            .arg("-D")
+            .arg(self.dir.join("data"))
+            .args(["-m", mode, "-w", "stop"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status();
+    }
+
+    pub fn url(&self) -> String {
+        format!("postgres://postgres@127.0.0.1:{}/postgres", self.port)
+    }
+
+    pub fn query(&self, sql: &str) -> String {
+        psql_in(&self.url(), sql)
+    }
+}
+
+impl Drop for PrivatePostgres {
+    fn drop(&mut self) {
+        self.stop("immediate");
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
 }

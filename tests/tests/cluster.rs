@@ -48,9 +48,32 @@ fn synth_videos(dir: &Path, n: usize, seconds: f64) -> Vec<PathBuf> {
         .collect()
 }
 
+/// The database a cluster test uses: a fresh database on the shared server, or a private
+/// server that the test may restart.
+enum Db {
+    Shared(PostgresDatabase),
+    Private(huginn_tests::PrivatePostgres),
+}
+
+impl Db {
+    fn url(&self) -> String {
+        match self {
+            Db::Shared(d) => d.url(),
+            Db::Private(p) => p.url(),
+        }
+    }
+
+    fn query(&self, sql: &str) -> String {
+        match self {
+            Db::Shared(d) => d.query(sql),
+            Db::Private(p) => p.query(sql),
+        }
+    }
+}
+
 struct Cluster {
     redis: RedisServer,
-    db: PostgresDatabase,
+    db: Db,
     coordinator: Running,
     url: String,
     dir: tempfile::TempDir,
@@ -59,7 +82,11 @@ struct Cluster {
 
 impl Cluster {
     fn start(coordinator_flags: &[&str]) -> Self {
-        let (redis, db) = (RedisServer::start(), PostgresDatabase::create("cluster"));
+        Self::start_on(Db::Shared(PostgresDatabase::create("cluster")), coordinator_flags)
+    }
+
+    fn start_on(db: Db, coordinator_flags: &[&str]) -> Self {
+        let redis = RedisServer::start();
         let (coordinator, url) = start_coordinator(&db.url(), &redis.url(), coordinator_flags);
         let dir = tempfile::tempdir().unwrap();
         std::fs::write(dir.path().join("fast.toml"), FAST).unwrap();
@@ -390,8 +417,33 @@ fn a_redis_restart_mid_run_loses_nothing() {
     c.wait_for_running_attempt();
     // Everything Redis held is gone: queue, leases, scripts.
     c.redis.restart();
-    c.wait_for("SELECT count(*) FROM videos WHERE state = 'done'", "6", Duration::from_secs(240));
+    c.wait_for(
+        "SELECT count(*) FROM videos WHERE state = 'done'",
+        "6",
+        Duration::from_secs(240),
+    );
     c.assert_done_once_with_pairs(6);
     let lost = c.db.query("SELECT count(*) FROM attempts WHERE outcome = 'lost'");
     println!("Redis restarted mid-run: 6 of 6 videos done, 0 lost, {lost} leases re-made after the restart");
+}
+
+#[test]
+fn a_postgres_restart_mid_run_makes_workers_back_off_and_finish() {
+    let pg = huginn_tests::PrivatePostgres::start();
+    let mut c = Cluster::start_on(Db::Private(pg), &["--lease-seconds", "20"]);
+    let videos = synth_videos(c.dir.path(), 4, 6.0);
+    c.add_worker("w1", &[]);
+    c.add_worker("w2", &[]);
+    c.submit(&videos);
+    c.wait_for_running_attempt();
+    let Db::Private(pg) = &c.db else { unreachable!() };
+    pg.restart(Duration::from_secs(2));
+    c.wait_for(
+        "SELECT count(*) FROM videos WHERE state = 'done'",
+        "4",
+        Duration::from_secs(240),
+    );
+    c.assert_done_once_with_pairs(4);
+    let attempts = c.db.query("SELECT count(*) FROM attempts");
+    println!("Postgres restarted mid-run: 4 of 4 videos done once, {attempts} attempts in all");
 }
