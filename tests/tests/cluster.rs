@@ -383,9 +383,22 @@ fn the_tunnel_video_mined_through_the_cluster_gives_the_pairs_of_huginn_mine() {
     let mut c = Cluster::start(&[]);
     let tunnel = c.dir.path().join("lhc_tunnel_pano.webm");
     std::fs::copy(huginn_tests::shared_media("lhc_tunnel_pano.webm"), &tunnel).unwrap();
-    c.add_worker("w1", &[]);
+    let metrics_port = huginn_tests::free_port();
+    c.add_worker("w1", &["--metrics-listen", &format!("127.0.0.1:{metrics_port}")]);
     c.submit(std::slice::from_ref(&tunnel));
     c.wait_for("SELECT state FROM videos", "done", Duration::from_secs(240));
+    // The worker's metrics count what it did.
+    let metrics = http_get(metrics_port, "/metrics");
+    let frames = c.db.query("SELECT frame_count FROM videos");
+    let calls = c.db.query("SELECT summary->>'model_calls' FROM videos");
+    for expected in [
+        "huginn_worker_videos_done_total 1".to_string(),
+        format!("huginn_worker_frames_decoded_total {frames}"),
+        format!("huginn_worker_model_calls_total {calls}"),
+        "huginn_worker_video_seconds".to_string(),
+    ] {
+        assert!(metrics.contains(&expected), "{expected} missing from:\n{metrics}");
+    }
     // The same parameters in one process, into a second database.
     let local = PostgresDatabase::create("local");
     huginn(&[
@@ -446,4 +459,13 @@ fn a_postgres_restart_mid_run_makes_workers_back_off_and_finish() {
     c.assert_done_once_with_pairs(4);
     let attempts = c.db.query("SELECT count(*) FROM attempts");
     println!("Postgres restarted mid-run: 4 of 4 videos done once, {attempts} attempts in all");
+}
+
+fn http_get(port: u16, path: &str) -> String {
+    use std::io::{Read, Write};
+    let mut stream = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    write!(stream, "GET {path} HTTP/1.0\r\nHost: 127.0.0.1\r\n\r\n").unwrap();
+    let mut body = String::new();
+    stream.read_to_string(&mut body).unwrap();
+    body
 }
