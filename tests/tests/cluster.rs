@@ -2,7 +2,7 @@
 //! database, a coordinator and workers mining synthetic 360° videos — and what happens when
 //! workers are killed, paused, or told to stop.
 
-use huginn_tests::{PostgresDatabase, RedisServer, Running, binary, start, start_coordinator};
+use huginn_tests::{PostgresDatabase, RedisServer, Running, binary, http_get, start, start_coordinator};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -459,13 +459,4 @@ fn a_postgres_restart_mid_run_makes_workers_back_off_and_finish() {
     c.assert_done_once_with_pairs(4);
     let attempts = c.db.query("SELECT count(*) FROM attempts");
     println!("Postgres restarted mid-run: 4 of 4 videos done once, {attempts} attempts in all");
-}
-
-fn http_get(port: u16, path: &str) -> String {
-    use std::io::{Read, Write};
-    let mut stream = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
-    write!(stream, "GET {path} HTTP/1.0\r\nHost: 127.0.0.1\r\n\r\n").unwrap();
-    let mut body = String::new();
-    stream.read_to_string(&mut body).unwrap();
-    body
 }

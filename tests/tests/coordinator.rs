@@ -3,7 +3,7 @@
 //! metrics and TLS.
 
 use huginn_proto::v1 as pb;
-use huginn_tests::{PostgresDatabase, RedisServer, free_port, start_coordinator};
+use huginn_tests::{PostgresDatabase, RedisServer, free_port, http_get, start_coordinator};
 use pb::jobs_client::JobsClient;
 use pb::work_client::WorkClient;
 use std::collections::HashMap;
@@ -203,15 +203,6 @@ async fn reflection_lists_the_services_and_health_says_serving() {
             tonic_health::pb::health_check_response::ServingStatus::Serving as i32
         );
     }
-}
-
-fn http_get(port: u16, path: &str) -> String {
-    use std::io::{Read, Write};
-    let mut stream = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
-    write!(stream, "GET {path} HTTP/1.0\r\nHost: 127.0.0.1\r\n\r\n").unwrap();
-    let mut body = String::new();
-    stream.read_to_string(&mut body).unwrap();
-    body
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

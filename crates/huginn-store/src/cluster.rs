@@ -403,20 +403,23 @@ impl Cluster {
     /// Queued and leased videos with ids after `after`, in id order (reconcile pages
     /// through them).
     pub async fn unfinished(&self, after: &str, limit: u32) -> Result<Vec<QueueEntry>, StoreError> {
-        let sql =
-            format!("{QUEUE_ENTRY_SELECT} WHERE v.state IN ('queued', 'leased') AND v.id > $1 ORDER BY v.id LIMIT $2");
-        let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
-            .bind(after)
-            .bind(i64::from(limit))
-            .fetch_all(&self.pool)
-            .await?;
-        rows.iter().map(queue_entry).collect()
+        self.unfinished_where(None, after, limit).await
     }
 
     /// The same, for one job's videos.
     pub async fn unfinished_of_job(&self, job_id: i64, after: &str, limit: u32) -> Result<Vec<QueueEntry>, StoreError> {
+        self.unfinished_where(Some(job_id), after, limit).await
+    }
+
+    async fn unfinished_where(
+        &self,
+        job_id: Option<i64>,
+        after: &str,
+        limit: u32,
+    ) -> Result<Vec<QueueEntry>, StoreError> {
         let sql = format!(
-            "{QUEUE_ENTRY_SELECT} WHERE v.job_id = $3 AND v.state IN ('queued', 'leased') AND v.id > $1 ORDER BY v.id LIMIT $2"
+            "{QUEUE_ENTRY_SELECT} WHERE ($3::bigint IS NULL OR v.job_id = $3) AND v.state IN ('queued', 'leased') AND v.id > $1
+             ORDER BY v.id LIMIT $2"
         );
         let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
             .bind(after)

@@ -9,6 +9,7 @@ use clap::Args;
 use huginn_proto::v1 as pb;
 use indicatif::{ProgressBar, ProgressStyle};
 use pb::jobs_client::JobsClient;
+use std::future::Future;
 use std::path::PathBuf;
 use tonic::transport::{Channel, ClientTlsConfig, Endpoint};
 
@@ -247,14 +248,22 @@ fn job_text(job: &pb::Job) -> String {
 }
 
 pub fn status(args: &JobArgs) -> anyhow::Result<()> {
+    show_job(args, "job", |mut client, job_id| async move {
+        client.get(pb::GetJobRequest { job_id }).await
+    })
+}
+
+/// Calls one job RPC and prints the job it answers, as text or JSON.
+fn show_job<F, Fut>(args: &JobArgs, what: &str, call: F) -> anyhow::Result<()>
+where
+    F: FnOnce(Client, i64) -> Fut,
+    Fut: Future<Output = Result<tonic::Response<pb::Job>, tonic::Status>>,
+{
     block_on(async {
-        let job = args
-            .remote
-            .connect()
-            .await?
-            .get(pb::GetJobRequest { job_id: args.job })
+        let client = args.remote.connect().await?;
+        let job = call(client, args.job)
             .await
-            .map_err(|s| rpc(&format!("job {}", args.job), s))?
+            .map_err(|s| rpc(&format!("{what} {}", args.job), s))?
             .into_inner();
         if args.json {
             println!("{}", job_json(&job));
@@ -326,22 +335,9 @@ fn watch_job(remote: &Remote, job_id: i64) -> anyhow::Result<()> {
 }
 
 pub fn cancel(args: &JobArgs) -> anyhow::Result<()> {
-    block_on(async {
-        let job = args
-            .remote
-            .connect()
-            .await?
-            .cancel(pb::CancelJobRequest { job_id: args.job })
-            .await
-            .map_err(|s| rpc(&format!("cancelling job {}", args.job), s))?
-            .into_inner();
-        if args.json {
-            println!("{}", job_json(&job));
-        } else {
-            println!("{}", job_text(&job));
-        }
-        anyhow::Ok(())
-    })?
+    show_job(args, "cancelling job", |mut client, job_id| async move {
+        client.cancel(pb::CancelJobRequest { job_id }).await
+    })
 }
 
 #[derive(Debug, Args)]
