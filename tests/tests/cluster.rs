@@ -317,28 +317,39 @@ fn a_paused_worker_is_fenced_out_and_the_newer_result_stands() {
 }
 
 #[test]
-fn a_corrupt_video_fails_with_its_error_while_the_others_finish() {
+fn a_corrupt_video_dead_letters_after_its_attempts_while_the_others_finish() {
     let mut c = Cluster::start(&["--max-attempts", "2", "--backoff-base-seconds", "0.2"]);
     let mut videos = synth_videos(c.dir.path(), 3, 3.0);
-    let corrupt = c.dir.path().join("corrupt.mp4");
-    std::fs::write(&corrupt, b"\x00\x00\x00\x18ftypmp42 this is not a video at all").unwrap();
-    videos.push(corrupt);
+    // Cut short in transfer: may come right on another try, so it is retried until the
+    // attempts run out, then dead-lettered with its error.
+    let truncated = c.dir.path().join("truncated.webm");
+    let whole = std::fs::read(huginn_tests::shared_media("lhc_tunnel_pano.webm")).unwrap();
+    std::fs::write(&truncated, &whole[..whole.len() / 2]).unwrap();
+    // Not a video at all: no retry can help, so it fails at once.
+    let garbage = c.dir.path().join("garbage.mp4");
+    std::fs::write(&garbage, b"\x00\x00\x00\x18ftypmp42 this is not a video at all").unwrap();
+    videos.extend([truncated, garbage]);
     c.add_worker("w1", &[]);
     c.add_worker("w2", &[]);
     c.submit(&videos);
     c.wait_for(
         "SELECT count(*) FROM videos WHERE state IN ('done', 'dead', 'failed')",
-        "4",
+        "5",
         Duration::from_secs(240),
     );
     assert_eq!(c.db.query("SELECT count(*) FROM videos WHERE state = 'done'"), "3");
-    let dead = huginn(&["dead", "--coordinator", &c.url]);
-    println!("corrupt video: {}", dead.trim());
-    assert!(dead.contains("corrupt.mp4") && dead.contains("corrupt.mp4"), "{dead}");
     assert_eq!(
-        c.db.query("SELECT count(*) FROM videos WHERE last_error LIKE '%corrupt.mp4%'"),
-        "1"
+        c.db.query("SELECT state, attempts FROM videos WHERE id = 'truncated.webm'"),
+        "dead|2"
     );
+    assert_eq!(
+        c.db.query("SELECT state, attempts FROM videos WHERE id = 'garbage.mp4'"),
+        "failed|1"
+    );
+    let dead = huginn(&["dead", "--coordinator", &c.url]);
+    println!("bad videos, 3 good ones done:\n{}", dead.trim());
+    assert!(dead.contains("truncated.webm") && dead.contains("truncated"), "{dead}");
+    assert!(dead.contains("garbage.mp4") && dead.contains("damaged"), "{dead}");
 }
 
 #[test]
