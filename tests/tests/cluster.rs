@@ -179,6 +179,12 @@ impl Cluster {
         }
     }
 
+    /// Runs `submit` and waits for the first lease.
+    fn wait_for_running_attempt_after(&self, submit: impl FnOnce()) -> (String, String) {
+        submit();
+        self.wait_for_running_attempt()
+    }
+
     /// Checks the tables after every video is done: once each, pairs present, no duplicates.
     fn assert_done_once_with_pairs(&self, n: usize) {
         assert_eq!(
@@ -470,4 +476,29 @@ fn a_postgres_restart_mid_run_makes_workers_back_off_and_finish() {
     c.assert_done_once_with_pairs(4);
     let attempts = c.db.query("SELECT count(*) FROM attempts");
     println!("Postgres restarted mid-run: 4 of 4 videos done once, {attempts} attempts in all");
+}
+
+#[test]
+fn a_worker_stalled_at_its_commit_is_refused_and_counted() {
+    let mut c = Cluster::start(&["--lease-seconds", "2", "--backoff-base-seconds", "0.2"]);
+    let videos = synth_videos(c.dir.path(), 1, 3.0);
+    // w1 mines the video, then stalls before committing (no renewals) past its lease.
+    c.add_worker("w1", &["--fault-stall-before-commit-s", "8"]);
+    c.wait_for_running_attempt_after(|| c.submit(&videos));
+    c.add_worker("w2", &[]);
+    c.wait_for(
+        "SELECT count(*) FROM videos WHERE state = 'done'",
+        "1",
+        Duration::from_secs(120),
+    );
+    // w1 wakes and commits with its old epoch: refused and counted.
+    c.wait_for("SELECT stale_commits FROM videos", "1", Duration::from_secs(30));
+    c.assert_done_once_with_pairs(1);
+    assert_eq!(
+        c.db.query("SELECT string_agg(worker || ':' || outcome, ',' ORDER BY epoch) FROM attempts"),
+        "w1:lost,w2:completed"
+    );
+    println!(
+        "a worker stalled at its commit past its lease: its commit was rejected and counted (stale_commits = 1); w2's result stands"
+    );
 }

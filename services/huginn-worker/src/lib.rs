@@ -79,6 +79,10 @@ pub struct Config {
     /// Exit as soon as the coordinator is found serving (a readiness check).
     #[arg(long)]
     pub check: bool,
+    /// Fault injection for tests: before each commit, stop renewing and stall this long,
+    /// as a worker stuck at the worst moment would (a GC pause, a partition).
+    #[arg(long, hide = true, env = "HUGINN_FAULT_STALL_BEFORE_COMMIT_S", default_value_t = 0.0)]
+    pub fault_stall_before_commit_s: f64,
 }
 
 /// YouTube ids as yt-dlp takes them (letters, digits, '-' and '_').
@@ -164,6 +168,7 @@ struct Shared {
     draining: AtomicBool,
     /// Set when the drain's grace period is over: stop and release what is in flight.
     abandon: AtomicBool,
+    stall_before_commit: Duration,
 }
 
 pub async fn run(config: Config, shutdown: impl Future<Output = ()>) -> anyhow::Result<()> {
@@ -228,6 +233,7 @@ pub async fn run(config: Config, shutdown: impl Future<Output = ()>) -> anyhow::
         scratch,
         draining: AtomicBool::new(false),
         abandon: AtomicBool::new(false),
+        stall_before_commit: Duration::from_secs_f64(config.fault_stall_before_commit_s.max(0.0)),
     });
     tracing::info!(worker = %worker_id, concurrency = config.concurrency, "leasing");
     let mut slots = tokio::task::JoinSet::new();
@@ -321,7 +327,7 @@ async fn process(
         lost.clone(),
         progress.clone(),
     ));
-    let (ending, miner) = attempt(shared, &a, miner, &stop, &lost, &progress).await;
+    let (ending, miner) = attempt(shared, &a, miner, &stop, &lost, &progress, &renewer).await;
     renewer.abort();
     let mut work = shared.work.clone();
     match ending {
@@ -365,6 +371,7 @@ async fn attempt(
     stop: &Arc<AtomicBool>,
     lost: &Arc<AtomicBool>,
     progress: &Arc<[AtomicU64; 3]>,
+    renewer: &tokio::task::JoinHandle<()>,
 ) -> (Ending, Option<(MineConfig, Miner)>) {
     let config: MineConfig = match serde_json::from_str(&a.parameters_json) {
         Ok(c) => c,
@@ -498,6 +505,11 @@ async fn attempt(
         video_id: a.video_id.clone(),
         epoch: a.epoch,
     };
+    if !shared.stall_before_commit.is_zero() {
+        renewer.abort();
+        tracing::warn!(video_id = %a.video_id, stall = ?shared.stall_before_commit, "fault injection: stalling before the commit");
+        tokio::time::sleep(shared.stall_before_commit).await;
+    }
     // The database may be restarting: retry while the lease lives.
     let mut delay = Duration::from_millis(250);
     loop {
