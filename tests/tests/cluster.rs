@@ -358,22 +358,137 @@ fn a_corrupt_video_dead_letters_after_its_attempts_while_the_others_finish() {
     assert!(dead.contains("garbage.mp4") && dead.contains("damaged"), "{dead}");
 }
 
+fn worker_health(port: u16) -> Option<i32> {
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    runtime.block_on(async {
+        let channel = tonic::transport::Channel::from_shared(format!("http://127.0.0.1:{port}"))
+            .ok()?
+            .connect()
+            .await
+            .ok()?;
+        let mut health = tonic_health::pb::health_client::HealthClient::new(channel);
+        let r = health
+            .check(tonic_health::pb::HealthCheckRequest { service: String::new() })
+            .await
+            .ok()?;
+        Some(r.into_inner().status)
+    })
+}
+
 #[test]
 fn sigterm_drains_in_flight_work() {
+    use tonic_health::pb::health_check_response::ServingStatus;
     let mut c = Cluster::start(&[]);
     let videos = synth_videos(c.dir.path(), 1, 8.0);
-    c.add_worker("w1", &["--drain-seconds", "120"]);
+    let health = huginn_tests::free_port();
+    c.add_worker(
+        "w1",
+        &[
+            "--drain-seconds",
+            "120",
+            "--health-listen",
+            &format!("127.0.0.1:{health}"),
+        ],
+    );
+    // The health listener comes up right after the worker finds its coordinator.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while worker_health(health).is_none() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert_eq!(worker_health(health), Some(ServingStatus::Serving as i32));
     c.submit(&videos);
     c.wait_for_running_attempt();
-    let w = c.worker("w1");
-    let status = w
+    signal(c.worker("w1"), "-TERM");
+    // While it drains, its health says so.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut draining_seen = false;
+    while Instant::now() < deadline && c.worker("w1").child.try_wait().unwrap().is_none() {
+        if worker_health(health) == Some(ServingStatus::NotServing as i32) {
+            draining_seen = true;
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let status = c
+        .worker("w1")
         .terminate(Duration::from_secs(150))
         .expect("the worker exits after draining");
     assert!(status.success(), "{status:?}");
+    assert!(draining_seen, "health never said NOT_SERVING while draining");
     // It finished the video before exiting.
     assert_eq!(c.db.query("SELECT state FROM videos"), "done");
     c.assert_done_once_with_pairs(1);
-    println!("SIGTERM during a video: finished it, then exited");
+    println!("SIGTERM during a video: NOT_SERVING, finished it, then exited");
+}
+
+/// Serves one file over HTTP/1.0 from a thread, for as many requests as come.
+fn serve_file(path: PathBuf) -> u16 {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    std::thread::spawn(move || {
+        use std::io::{Read, Write};
+        for stream in listener.incoming() {
+            let Ok(mut stream) = stream else { continue };
+            let mut request = [0u8; 2048];
+            let n = stream.read(&mut request).unwrap_or(0);
+            let line = String::from_utf8_lossy(&request[..n])
+                .lines()
+                .next()
+                .unwrap_or_default()
+                .to_owned();
+            let body = std::fs::read(&path).unwrap();
+            let reply = if line.contains("/missing") {
+                b"HTTP/1.0 404 Not Found\r\nContent-Length: 0\r\n\r\n".to_vec()
+            } else {
+                let mut r = format!("HTTP/1.0 200 OK\r\nContent-Length: {}\r\n\r\n", body.len()).into_bytes();
+                r.extend(body);
+                r
+            };
+            let _ = stream.write_all(&reply);
+        }
+    });
+    port
+}
+
+#[test]
+fn http_sources_are_downloaded_and_a_missing_one_fails_for_good() {
+    let mut c = Cluster::start(&[]);
+    let video = synth_videos(c.dir.path(), 1, 3.0).remove(0);
+    let port = serve_file(video);
+    let scratch = c.dir.path().join("scratch");
+    std::fs::create_dir_all(&scratch).unwrap();
+    c.add_worker("w1", &["--scratch", scratch.to_str().unwrap()]);
+    huginn(&[
+        "submit",
+        &format!("http://127.0.0.1:{port}/videos/remote.mp4"),
+        &format!("http://127.0.0.1:{port}/missing/gone.mp4"),
+        "--config",
+        c.dir.path().join("fast.toml").to_str().unwrap(),
+        "--coordinator",
+        &c.url,
+    ]);
+    c.wait_for(
+        "SELECT string_agg(id || '=' || state, ' ' ORDER BY id) FROM videos",
+        "gone.mp4=failed remote.mp4=done",
+        Duration::from_secs(120),
+    );
+    assert!(
+        c.db.query("SELECT last_error FROM videos WHERE id = 'gone.mp4'")
+            .contains("HTTP 404")
+    );
+    assert!(
+        c.db.query("SELECT pair_count FROM videos WHERE id = 'remote.mp4'")
+            .parse::<u32>()
+            .unwrap()
+            > 0
+    );
+    // Nothing of either attempt is left in the scratch space.
+    let leftovers = std::fs::read_dir(&scratch).unwrap().count();
+    println!("http source downloaded and mined; 404 failed at once; {leftovers} entries left in scratch");
+    assert_eq!(leftovers, 0);
 }
 
 #[test]
