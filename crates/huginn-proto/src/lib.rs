@@ -2,6 +2,8 @@
 
 #![allow(clippy::large_enum_variant, clippy::doc_lazy_continuation)]
 
+pub mod client;
+
 pub mod v1 {
     tonic::include_proto!("huginn.v1");
 

@@ -400,18 +400,9 @@ impl Cluster {
             .collect()
     }
 
-    /// Queued and leased videos with ids after `after`, in id order (reconcile pages
-    /// through them).
-    pub async fn unfinished(&self, after: &str, limit: u32) -> Result<Vec<QueueEntry>, StoreError> {
-        self.unfinished_where(None, after, limit).await
-    }
-
-    /// The same, for one job's videos.
-    pub async fn unfinished_of_job(&self, job_id: i64, after: &str, limit: u32) -> Result<Vec<QueueEntry>, StoreError> {
-        self.unfinished_where(Some(job_id), after, limit).await
-    }
-
-    async fn unfinished_where(
+    /// Queued and leased videos with ids after `after`, in id order, of one job or of
+    /// every job (reconcile pages through them).
+    pub async fn unfinished(
         &self,
         job_id: Option<i64>,
         after: &str,
@@ -428,18 +419,6 @@ impl Cluster {
             .fetch_all(&self.pool)
             .await?;
         rows.iter().map(queue_entry).collect()
-    }
-
-    /// The states of these videos (unknown ones are left out).
-    pub async fn states(&self, video_ids: &[String]) -> Result<Vec<(String, VideoState)>, StoreError> {
-        let rows: Vec<(String, String)> = sqlx::query_as("SELECT id, state FROM videos WHERE id = ANY($1)")
-            .bind(video_ids)
-            .fetch_all(&self.pool)
-            .await?;
-        Ok(rows
-            .into_iter()
-            .filter_map(|(id, s)| VideoState::parse(&s).map(|s| (id, s)))
-            .collect())
     }
 
     /// Dead and failed videos, oldest change first; `job_id` 0 means every job.
@@ -474,27 +453,23 @@ impl Cluster {
             RetrySelection::Job(job) => (Vec::new(), *job, false),
             RetrySelection::All => (Vec::new(), 0, true),
         };
-        let mut tx = self.pool.begin().await?;
-        let requeued: Vec<(String,)> = sqlx::query_as(
+        // RETURNING gives what Redis needs directly (the same columns as QUEUE_ENTRY_SELECT).
+        let rows = sqlx::query(
             "UPDATE videos v SET state = 'queued', attempts = 0, updated_at = now()
              FROM jobs j
              WHERE j.id = v.job_id AND j.state <> 'cancelled' AND v.state IN ('dead', 'failed')
                AND ($3 OR v.id = ANY($1) OR v.job_id = $2)
-             RETURNING v.id",
+             RETURNING v.id, v.job_id, j.priority, (extract(epoch FROM v.created_at) * 1000)::bigint,
+                       v.attempts, v.current_epoch, v.state",
         )
         .bind(&ids)
         .bind(job_id)
         .bind(all)
-        .fetch_all(&mut *tx)
+        .fetch_all(&self.pool)
         .await?;
-        tx.commit().await?;
-        let ids: Vec<String> = requeued.into_iter().map(|(id,)| id).collect();
-        let sql = format!("{QUEUE_ENTRY_SELECT} WHERE v.id = ANY($1) AND v.state = 'queued' ORDER BY v.id");
-        let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
-            .bind(&ids)
-            .fetch_all(&self.pool)
-            .await?;
-        rows.iter().map(queue_entry).collect()
+        let mut entries = rows.iter().map(queue_entry).collect::<Result<Vec<_>, _>>()?;
+        entries.sort_by(|a, b| a.video_id.cmp(&b.video_id));
+        Ok(entries)
     }
 
     /// Commits refused for a stale epoch, over every video (a counter for metrics).
@@ -503,11 +478,5 @@ impl Cluster {
             .fetch_one(&self.pool)
             .await?;
         Ok(n.unwrap_or(0))
-    }
-
-    /// Checks that the database answers (readiness).
-    pub async fn ping(&self) -> Result<(), StoreError> {
-        sqlx::query("SELECT 1").execute(&self.pool).await?;
-        Ok(())
     }
 }

@@ -11,7 +11,6 @@ use indicatif::{ProgressBar, ProgressStyle};
 use pb::jobs_client::JobsClient;
 use std::future::Future;
 use std::path::PathBuf;
-use tonic::transport::{Channel, ClientTlsConfig, Endpoint};
 
 /// Videos per Submit or AppendVideos call.
 const CHUNK: usize = 10_000;
@@ -30,46 +29,19 @@ pub struct Remote {
     pub ca_cert: Option<PathBuf>,
 }
 
-type Client = JobsClient<tonic::service::interceptor::InterceptedService<Channel, BearerToken>>;
-
-#[derive(Clone)]
-pub struct BearerToken(Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
-
-impl tonic::service::Interceptor for BearerToken {
-    fn call(&mut self, mut request: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
-        if let Some(t) = &self.0 {
-            request.metadata_mut().insert("authorization", t.clone());
-        }
-        Ok(request)
-    }
-}
+type Client = JobsClient<huginn_proto::client::Authorized>;
 
 impl Remote {
     async fn connect(&self) -> anyhow::Result<Client> {
-        let mut endpoint = Endpoint::from_shared(self.coordinator.clone())
-            .with_context(|| format!("coordinator address {:?} is not a URL", self.coordinator))?
-            .connect_timeout(std::time::Duration::from_secs(10));
-        if self.coordinator.starts_with("https://") {
-            let mut tls = ClientTlsConfig::new().with_enabled_roots();
-            if let Some(ca) = &self.ca_cert {
-                let pem = std::fs::read(ca).with_context(|| format!("cannot read {}", ca.display()))?;
-                tls = tls.ca_certificate(tonic::transport::Certificate::from_pem(pem));
-            }
-            endpoint = endpoint.tls_config(tls)?;
-        }
-        let channel = endpoint
+        use huginn_proto::client::{BearerToken, endpoint};
+        let channel = endpoint(&self.coordinator, self.ca_cert.as_deref())
+            .map_err(anyhow::Error::msg)?
+            .connect_timeout(std::time::Duration::from_secs(10))
             .connect()
             .await
             .with_context(|| format!("cannot reach the coordinator at {}", self.coordinator))?;
-        let token = match &self.token {
-            Some(t) => Some(
-                format!("Bearer {t}")
-                    .parse()
-                    .context("the client token has characters a header cannot carry")?,
-            ),
-            None => None,
-        };
-        Ok(JobsClient::with_interceptor(channel, BearerToken(token))
+        let token = BearerToken::new(self.token.as_deref(), "client").map_err(anyhow::Error::msg)?;
+        Ok(JobsClient::with_interceptor(channel, token)
             .max_decoding_message_size(64 * 1024 * 1024)
             .max_encoding_message_size(64 * 1024 * 1024))
     }

@@ -364,12 +364,6 @@ impl Queue {
             oldest_ready_age_ms,
         })
     }
-
-    /// Whether Redis answers (readiness).
-    pub async fn ping(&self) -> Result<()> {
-        let _: String = redis::cmd("PING").query_async(&mut self.conn.clone()).await?;
-        Ok(())
-    }
 }
 
 fn failed_from(outcome: &str, delay_ms: i64, attempts: i64) -> Failed {

@@ -236,17 +236,10 @@ impl Coordinator {
     /// Puts every queued or leased video that Redis lacks back into the ready queue.
     /// Returns how many were restored.
     pub async fn reconcile_once(&self) -> anyhow::Result<u64> {
-        let mut after = String::new();
-        let mut restored = 0;
-        loop {
-            let page = self.inner.cluster.unfinished(&after, 5000).await?;
-            let Some(last) = page.last() else { break };
-            after = last.video_id.clone();
-            restored += self.inner.queue.restore(&page).await?;
-            if page.len() < 5000 {
-                break;
-            }
-        }
+        let restored = self
+            .restore_unfinished(None)
+            .await
+            .map_err(|s| anyhow::anyhow!("{}", s.message()))?;
         if restored > 0 {
             tracing::warn!(restored, "reconcile restored videos that Redis had lost");
         }
@@ -376,7 +369,7 @@ impl pb::jobs_server::Jobs for Coordinator {
                 .map_err(store_status)?;
             tracing::Span::current().record("job_id", s.job_id);
             if s.created {
-                self.enqueue_job(s.job_id).await?;
+                self.restore_unfinished(Some(s.job_id)).await?;
             }
             tracing::info!(
                 job_id = s.job_id,
@@ -409,7 +402,7 @@ impl pb::jobs_server::Jobs for Coordinator {
                 .append_videos(r.job_id, &videos)
                 .await
                 .map_err(store_status)?;
-            self.enqueue_job(r.job_id).await?;
+            self.restore_unfinished(Some(r.job_id)).await?;
             Ok(Response::new(pb::AppendVideosResponse {
                 videos_added: added,
                 videos_known: known,
@@ -569,24 +562,27 @@ impl pb::jobs_server::Jobs for Coordinator {
 }
 
 impl Coordinator {
-    /// Puts a job's queued videos in the ready queue (those Redis already has stay put).
-    async fn enqueue_job(&self, job_id: i64) -> Result<(), Status> {
-        // Reconcile's query, limited to the job: one code path restores and enqueues.
+    /// Puts the queued and leased videos of `job` (or of every job) that Redis lacks into
+    /// the ready queue, page by page; those Redis has stay put. Submit, AppendVideos and
+    /// reconcile share it. Returns how many were put back.
+    async fn restore_unfinished(&self, job: Option<i64>) -> Result<u64, Status> {
         let mut after = String::new();
+        let mut restored = 0;
         loop {
             let page = self
                 .inner
                 .cluster
-                .unfinished_of_job(job_id, &after, 5000)
+                .unfinished(job, &after, 5000)
                 .await
                 .map_err(store_status)?;
-            let Some(last) = page.last() else { return Ok(()) };
+            let Some(last) = page.last() else { break };
             after = last.video_id.clone();
-            self.inner.queue.restore(&page).await.map_err(redis_status)?;
+            restored += self.inner.queue.restore(&page).await.map_err(redis_status)?;
             if page.len() < 5000 {
-                return Ok(());
+                break;
             }
         }
+        Ok(restored)
     }
 }
 

@@ -90,25 +90,19 @@ pub fn youtube_id_ok(id: &str) -> bool {
     !id.is_empty() && id.len() <= 64 && id.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
 }
 
-async fn channel(config: &Config) -> anyhow::Result<tonic::transport::Channel> {
-    let mut endpoint = tonic::transport::Endpoint::from_shared(config.coordinator.clone())
-        .map_err(|e| anyhow::anyhow!("coordinator address {:?} is not a URL: {e}", config.coordinator))?
-        .connect_timeout(Duration::from_secs(5))
-        .timeout(Duration::from_secs(60));
-    if config.coordinator.starts_with("https://") {
-        let mut tls = tonic::transport::ClientTlsConfig::new().with_enabled_roots();
-        if let Some(ca) = &config.ca_cert {
-            let pem = std::fs::read(ca).map_err(|e| anyhow::anyhow!("cannot read {}: {e}", ca.display()))?;
-            tls = tls.ca_certificate(tonic::transport::Certificate::from_pem(pem));
-        }
-        endpoint = endpoint.tls_config(tls)?;
-    }
-    Ok(endpoint.connect_lazy())
+fn channel(config: &Config) -> anyhow::Result<tonic::transport::Channel> {
+    Ok(
+        huginn_proto::client::endpoint(&config.coordinator, config.ca_cert.as_deref())
+            .map_err(anyhow::Error::msg)?
+            .connect_timeout(Duration::from_secs(5))
+            .timeout(Duration::from_secs(60))
+            .connect_lazy(),
+    )
 }
 
 /// One health check of the coordinator.
 pub async fn coordinator_status(config: &Config) -> anyhow::Result<ServingStatus> {
-    let channel = channel(config).await?;
+    let channel = channel(config)?;
     let mut client = HealthClient::new(channel);
     let response = tokio::time::timeout(
         Duration::from_secs(5),
@@ -143,19 +137,7 @@ async fn wait_until_serving(config: &Config) -> anyhow::Result<()> {
     }
 }
 
-#[derive(Clone)]
-struct Token(Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
-
-impl tonic::service::Interceptor for Token {
-    fn call(&mut self, mut request: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
-        if let Some(t) = &self.0 {
-            request.metadata_mut().insert("authorization", t.clone());
-        }
-        Ok(request)
-    }
-}
-
-type Work = WorkClient<tonic::service::interceptor::InterceptedService<tonic::transport::Channel, Token>>;
+type Work = WorkClient<huginn_proto::client::Authorized>;
 
 /// What every slot shares.
 struct Shared {
@@ -183,15 +165,9 @@ pub async fn run(config: Config, shutdown: impl Future<Output = ()>) -> anyhow::
     let store = huginn_store::Store::connect(&url)
         .await
         .map_err(|e| anyhow::anyhow!("cannot connect to the database: {e}"))?;
-    let token = match &config.token {
-        Some(t) => Some(
-            format!("Bearer {t}")
-                .parse()
-                .map_err(|_| anyhow::anyhow!("the worker token has characters a header cannot carry"))?,
-        ),
-        None => None,
-    };
-    let work = WorkClient::with_interceptor(channel(&config).await?, Token(token));
+    let token =
+        huginn_proto::client::BearerToken::new(config.token.as_deref(), "worker").map_err(anyhow::Error::msg)?;
+    let work = WorkClient::with_interceptor(channel(&config)?, token);
     let worker_id = config.worker_id.clone().unwrap_or_else(|| {
         let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
             .map(|h| h.trim().to_owned())
@@ -285,9 +261,9 @@ async fn slot_loop(shared: Arc<Shared>, slot: usize) {
             }
         };
         let Some(a) = assignment else { continue };
+        // Every log line of the attempt carries its video, epoch and job.
         let span = tracing::info_span!("video", video_id = %a.video_id, epoch = a.epoch, job_id = a.job_id);
-        let _ = &span;
-        miner = process(&shared, a, miner).await;
+        miner = tracing::Instrument::instrument(process(&shared, a, miner), span).await;
     }
 }
 
