@@ -10,6 +10,7 @@ packages=(
   ffmpeg                                     # the command line, for benchmarks and test fixtures
   python3 python3-pip                        # the py360convert reference
   postgresql postgresql-client redis-server  # the stores (started by scripts/services.sh), psql for tests
+  openssl                                    # certificates for the coordinator's TLS test
 )
 
 # A package counts as present when dpkg has it, or when what it provides is already on the
