@@ -129,18 +129,39 @@ pub fn fit_scale_to_camera_height(
     level_from_camera: &Rotation3<f64>,
     settings: &FloorFit,
 ) -> Option<ScaleFit> {
+    fit_floor(
+        &floor_candidates(samples, intrinsics, level_from_camera, settings),
+        settings,
+    )
+}
+
+/// The samples that may lie on the floor, as points in the level frame with their weights:
+/// those far enough below the horizon. Points of several views of one panorama, in one unit,
+/// can be pooled for [`fit_floor`]: the views of a pair of panoramas share their baseline, so
+/// every view pair's samples are in the same unit.
+pub fn floor_candidates(
+    samples: &[DepthSample],
+    intrinsics: &Intrinsics,
+    level_from_camera: &Rotation3<f64>,
+    settings: &FloorFit,
+) -> Vec<(Vector3<f64>, f64)> {
     let min_sin = settings.min_depression_deg.to_radians().sin();
-    let candidates: Vec<(Vector3<f64>, f64)> = samples
+    samples
         .iter()
         .filter(|s| s.depth.is_finite() && s.depth > 0.0 && s.confidence > 0.0)
         .map(|s| (level_from_camera * (intrinsics.ray(s.u, s.v) * s.depth), s.confidence))
         .filter(|(p, _)| p.y > min_sin * p.norm())
-        .collect();
+        .collect()
+}
+
+/// The floor among level-frame candidate points, and `σ = camera height ÷ fitted height`.
+/// `None` when no plane with enough support lies below the camera.
+pub fn fit_floor(candidates: &[(Vector3<f64>, f64)], settings: &FloorFit) -> Option<ScaleFit> {
     if candidates.len() < settings.min_inliers.max(3) {
         return None;
     }
-    let (normal, height, inliers) = ransac_floor(&candidates, settings)?;
-    let (_, height, inliers) = refine_plane(&candidates, normal, height, settings).unwrap_or((normal, height, inliers));
+    let (normal, height, inliers) = ransac_floor(candidates, settings)?;
+    let (_, height, inliers) = refine_plane(candidates, normal, height, settings).unwrap_or((normal, height, inliers));
     if inliers < settings.min_inliers || height <= 0.0 {
         return None;
     }
@@ -363,6 +384,31 @@ mod tests {
             assert!((fit.sigma - 0.4).abs() < 0.002, "yaw {yaw} pitch {pitch}: {fit:?}");
             assert_eq!(fit.source, ScaleSource::CameraHeight);
         }
+    }
+
+    /// Four views of one panorama, each with too few floor samples for a fit of its own:
+    /// pooled in the level frame they give the floor.
+    #[test]
+    fn pooled_views_find_a_floor_none_finds_alone() {
+        let settings = FloorFit::default();
+        let mut pooled = Vec::new();
+        for yaw in [0.0, 90.0, 180.0, 270.0] {
+            let spec = ViewSpec::square(yaw, 0.0, 90.0, 256);
+            let floor: Vec<DepthSample> = floor_and_wall(&spec, 4.0)
+                .into_iter()
+                .filter(|s| s.v > 200.0)
+                .take(settings.min_inliers - 2)
+                .collect();
+            let (k, level) = (spec.intrinsics(), spec.pano_from_camera());
+            assert!(
+                fit_scale_to_camera_height(&floor, &k, &level, &settings).is_none(),
+                "yaw {yaw}"
+            );
+            pooled.extend(floor_candidates(&floor, &k, &level, &settings));
+        }
+        let fit = fit_floor(&pooled, &settings).unwrap();
+        assert!((fit.sigma - 0.4).abs() < 0.002, "{fit:?}");
+        assert!(fit.support >= 4 * (settings.min_inliers - 2) - 1);
     }
 
     #[test]

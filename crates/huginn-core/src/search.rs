@@ -51,6 +51,70 @@ pub fn aligned_combinations(yaws_deg: &[f64], heading_deg: f64, keep: usize) -> 
     ranked.into_iter().take(keep).map(|(_, i, j)| (i, j)).collect()
 }
 
+/// The view combinations worth a full model call, from a coarse pass that scored every
+/// combination (`coarse[k]` is the score of `all_combinations(yaws.len())[k]`): those scoring
+/// at least `threshold`, best first, at most `take`. Ties go to the combination whose views
+/// look the more alike way by the panoramas' relative heading, then to the lower index, so
+/// the plan is deterministic.
+pub fn ranked_combinations(
+    yaws_deg: &[f64],
+    heading_deg: f64,
+    coarse: &[f64],
+    threshold: f64,
+    take: usize,
+) -> Vec<(usize, usize)> {
+    let combinations = all_combinations(yaws_deg.len());
+    assert_eq!(coarse.len(), combinations.len(), "one coarse score per combination");
+    let mut ranked: Vec<(f64, f64, usize, usize)> = combinations
+        .into_iter()
+        .zip(coarse)
+        .filter(|(_, score)| **score >= threshold)
+        .map(|((i, j), score)| (*score, wrap_deg(yaws_deg[j] + heading_deg - yaws_deg[i]).abs(), i, j))
+        .collect();
+    ranked.sort_by(|a, b| {
+        b.0.total_cmp(&a.0)
+            .then(a.1.total_cmp(&b.1))
+            .then(a.2.cmp(&b.2))
+            .then(a.3.cmp(&b.3))
+    });
+    ranked.into_iter().take(take).map(|(_, _, i, j)| (i, j)).collect()
+}
+
+/// The prefilter's budget of full model calls: every frame pair the search visits adds
+/// `per_frame_pair` calls, and calls a frame pair does not need carry over (up to `carry`) to
+/// the next, so a stretch where few combinations overlap pays for one where many do. Over
+/// any run, calls spent ≤ `per_frame_pair` × frame pairs visited.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CallBank {
+    per_frame_pair: usize,
+    most_per_frame_pair: usize,
+    carry: usize,
+    balance: usize,
+}
+
+impl CallBank {
+    pub fn new(per_frame_pair: usize, most_per_frame_pair: usize, carry: usize) -> Self {
+        Self {
+            per_frame_pair,
+            most_per_frame_pair: most_per_frame_pair.max(per_frame_pair),
+            carry,
+            balance: 0,
+        }
+    }
+
+    /// Opens the next frame pair: how many calls it may spend.
+    pub fn open(&mut self) -> usize {
+        self.balance += self.per_frame_pair;
+        self.balance.min(self.most_per_frame_pair)
+    }
+
+    /// Closes the frame pair that spent `calls` (at most what `open` allowed).
+    pub fn spend(&mut self, calls: usize) {
+        assert!(calls <= self.balance, "spent {calls} of {} calls", self.balance);
+        self.balance = (self.balance - calls).min(self.carry);
+    }
+}
+
 /// A panorama's column signature: for each of `bins` longitude bins, the mean horizontal
 /// gradient magnitude of the grey image in the band within `band_deg` of the horizon. Gradients
 /// rather than brightness, so exposure changes between frames matter little. `pixels` is RGB,
@@ -189,12 +253,50 @@ mod tests {
         assert_eq!(aligned_combinations(&yaws, 0.0, 16).len(), 16);
     }
 
+    #[test]
+    fn ranked_combinations_take_the_best_coarse_scores() {
+        let yaws = [0.0, 90.0, 180.0, 270.0];
+        let mut coarse = vec![0.0; 16];
+        coarse[0] = 30.0; // (0, 0)
+        coarse[1] = 12.0; // (0, 1)
+        coarse[5] = 12.0; // (1, 1)
+        coarse[15] = 3.0; // (3, 3), under the threshold
+        // (1, 1) and (0, 1) tie; at heading 0, (1, 1) looks the same way and wins.
+        assert_eq!(
+            ranked_combinations(&yaws, 0.0, &coarse, 5.0, 8),
+            vec![(0, 0), (1, 1), (0, 1)]
+        );
+        assert_eq!(ranked_combinations(&yaws, 0.0, &coarse, 5.0, 2), vec![(0, 0), (1, 1)]);
+        assert!(ranked_combinations(&yaws, 0.0, &coarse, 50.0, 8).is_empty());
+    }
+
     proptest! {
         #[test]
         fn wrap_stays_in_range(d in -2000.0f64..2000.0) {
             let w = wrap_deg(d);
             prop_assert!(w > -180.0 && w <= 180.0);
             prop_assert!(((d - w) / 360.0 - ((d - w) / 360.0).round()).abs() < 1e-9);
+        }
+
+        /// The bank never lets a run spend more than its share, and a frame pair never more
+        /// than its cap.
+        #[test]
+        fn call_bank_spends_at_most_its_share(
+            per in 1usize..8,
+            most in 1usize..20,
+            carry in 0usize..40,
+            wants in proptest::collection::vec(0usize..20, 0..200),
+        ) {
+            let mut bank = CallBank::new(per, most, carry);
+            let mut spent = 0;
+            for (k, want) in wants.iter().enumerate() {
+                let allowed = bank.open();
+                prop_assert!(allowed <= most.max(per));
+                let calls = (*want).min(allowed);
+                bank.spend(calls);
+                spent += calls;
+                prop_assert!(spent <= per * (k + 1));
+            }
         }
 
         /// Shifting a panorama's columns by k is a heading change of k columns' worth.

@@ -1,15 +1,20 @@
 //! Mining throughput with the no-weights estimator, and the prefilter against exhaustive mode.
 //!
-//! `cargo bench -p huginn-mine --bench mine [-- SECONDS]` synthesises a street walk (default
-//! 30 s, 2048×1024), mines it at 1 fps with the defaults and in exhaustive mode (refinement
-//! and propagation off for the comparison), and prints video-seconds mined per wall-second,
-//! the prefilter's share of the model calls and how many of exhaustive mode's pairs it keeps,
-//! and the process's peak resident memory.
+//! `cargo bench -p huginn-mine --bench mine [-- SECONDS] [--compare-only]` synthesises a
+//! street walk (default 20 s, 2048×1024) and mines it at 1 fps with the defaults, printing
+//! video-seconds mined per wall-second; then, on a street, a room and a loop of the same
+//! length, mines in exhaustive mode and with the prefilter (its coarse pass, and by heading
+//! alone), with refinement and propagation off so only the choice of combinations differs,
+//! and prints each prefilter's share of exhaustive mode's model calls, how many of exhaustive
+//! mode's view pairs and frame pairs it keeps, and the recall of each against the truth.
 
-use huginn_mine::config::{PropagationConfig, RefineConfig};
+use huginn_mine::config::{PrefilterConfig, PropagationConfig, RefineConfig};
+use huginn_mine::eval::evaluate;
 use huginn_mine::{MineConfig, Mined, Miner, SearchMode};
-use huginn_synth::{SceneKind, SynthConfig};
+use huginn_store::StoredPair;
+use huginn_synth::{SceneKind, SynthConfig, Truth};
 use std::collections::BTreeSet;
+use std::path::Path;
 use std::time::Instant;
 
 fn peak_rss_mib() -> f64 {
@@ -24,43 +29,56 @@ fn peak_rss_mib() -> f64 {
         / 1024.0
 }
 
-fn run(video: &std::path::Path, config: MineConfig) -> (Mined, f64) {
-    let mut miner = Miner::new(config).unwrap();
+fn run(video: &Path, config: &MineConfig) -> (Mined, f64) {
+    let mut miner = Miner::new(config.clone()).unwrap();
     let start = Instant::now();
     let mined = miner.mine(video, |_| {}).unwrap();
     (mined, start.elapsed().as_secs_f64())
 }
 
-fn main() {
-    let seconds: f64 = std::env::args().skip(1).find_map(|a| a.parse().ok()).unwrap_or(30.0);
-    let dir = tempfile::tempdir().unwrap();
-    let start = Instant::now();
+fn synth(dir: &Path, kind: SceneKind, seed: u64, seconds: f64) -> Truth {
     huginn_synth::synthesize(
         &SynthConfig {
-            kind: SceneKind::Street,
-            seed: 9,
+            kind,
+            seed,
             seconds,
             fps: 2,
             width: 2048,
             ..SynthConfig::default()
         },
-        dir.path(),
+        dir,
         |_, _| {},
     )
-    .unwrap();
-    eprintln!("synthesised {seconds} s in {:.1} s", start.elapsed().as_secs_f64());
-    let video = dir.path().join("video.mp4");
+    .unwrap()
+}
 
-    let (full, full_s) = run(&video, MineConfig::default());
-    println!("mining {seconds} s of 2048×1024 street video at 1 fps, sift, 512×512 views, 2 cores");
-    let s = &full.summary;
-    println!(
-        "  defaults (prefilter, refinement, propagation): {:.3} video-s per wall-s ({full_s:.1} s), {} calls, {} pairs kept, {:.2} calls per kept pair",
-        seconds / full_s,
-        s.model_calls,
-        s.kept,
-        s.model_calls as f64 / s.kept.max(1) as f64
-    );
+fn recall(truth: &Truth, config: &MineConfig, mined: &Mined) -> f64 {
+    let stored: Vec<StoredPair> = mined.pairs.iter().map(StoredPair::from).collect();
+    let times: Vec<f64> = mined.frames.iter().map(|f| f.time_s).collect();
+    evaluate(truth, config, &times, &stored, None).recall
+}
+
+fn main() {
+    let seconds: f64 = std::env::args().skip(1).find_map(|a| a.parse().ok()).unwrap_or(20.0);
+    let compare_only = std::env::args().any(|a| a == "--compare-only");
+    println!("mining {seconds}-s synthetic videos (2048×1024) at 1 fps, sift, 512×512 views, 2 cores");
+    if !compare_only {
+        let dir = tempfile::tempdir().unwrap();
+        synth(dir.path(), SceneKind::Street, 9, seconds);
+        let (full, full_s) = run(&dir.path().join("video.mp4"), &MineConfig::default());
+        let s = &full.summary;
+        println!(
+            "  street, defaults (prefilter, refinement, propagation): {:.3} video-s per wall-s ({full_s:.1} s), {} model calls ({} window, {} refinement, {} propagation) and {} coarse estimates, {} pairs kept, {:.2} calls per kept pair",
+            seconds / full_s,
+            s.model_calls,
+            s.window_calls,
+            s.refinement_calls,
+            s.propagation_calls,
+            s.coarse_estimates,
+            s.kept,
+            s.model_calls as f64 / s.kept.max(1) as f64
+        );
+    }
     let bare = MineConfig {
         refine: RefineConfig {
             enabled: false,
@@ -72,14 +90,17 @@ fn main() {
         },
         ..MineConfig::default()
     };
-    let (prefilter, prefilter_s) = run(&video, bare.clone());
-    let (exhaustive, exhaustive_s) = run(
-        &video,
-        MineConfig {
-            search: SearchMode::Exhaustive,
-            ..bare
+    let exhaustive_config = MineConfig {
+        search: SearchMode::Exhaustive,
+        ..bare.clone()
+    };
+    let heading_config = MineConfig {
+        prefilter: PrefilterConfig {
+            coarse: false,
+            ..Default::default()
         },
-    );
+        ..bare.clone()
+    };
     let edges = |m: &Mined| m.pairs.iter().map(|p| (p.frame_a, p.frame_b)).collect::<BTreeSet<_>>();
     let keys = |m: &Mined| {
         m.pairs
@@ -87,18 +108,75 @@ fn main() {
             .map(|p| (p.frame_a, p.frame_b, p.view_a, p.view_b))
             .collect::<BTreeSet<_>>()
     };
-    let kept_frames =
-        edges(&exhaustive).intersection(&edges(&prefilter)).count() as f64 / edges(&exhaustive).len().max(1) as f64;
-    let kept_views =
-        keys(&exhaustive).intersection(&keys(&prefilter)).count() as f64 / keys(&exhaustive).len().max(1) as f64;
-    println!(
-        "  prefilter vs exhaustive (window only): {:.3} of the calls ({} vs {}), {:.3}× the speed; keeps {:.3} of exhaustive's frame pairs and {:.3} of its view pairs",
-        prefilter.summary.model_calls as f64 / exhaustive.summary.model_calls as f64,
-        prefilter.summary.model_calls,
-        exhaustive.summary.model_calls,
-        exhaustive_s / prefilter_s,
-        kept_frames,
-        kept_views
-    );
+    let (mut all_calls, mut all_kept) = ([0usize; 3], [0usize; 3]);
+    for (kind, seed) in [(SceneKind::Street, 9), (SceneKind::Room, 4), (SceneKind::Loop, 4)] {
+        let dir = tempfile::tempdir().unwrap();
+        let truth = synth(dir.path(), kind, seed, seconds);
+        let video = dir.path().join("video.mp4");
+        let (exhaustive, exhaustive_s) = run(&video, &exhaustive_config);
+        println!(
+            "  {}: exhaustive {} calls, {} view pairs on {} frame pairs, recall {:.3} ({exhaustive_s:.0} s)",
+            kind.name(),
+            exhaustive.summary.model_calls,
+            exhaustive.pairs.len(),
+            edges(&exhaustive).len(),
+            recall(&truth, &exhaustive_config, &exhaustive)
+        );
+        // The most any prefilter could keep under the same budget: with each frame pair's
+        // overlapping combinations known in advance, spent from the same call bank.
+        let budget = MineConfig::default();
+        let mut bank = huginn_core::search::CallBank::new(
+            budget.prefilter_keep,
+            budget.prefilter.most_calls_per_frame_pair,
+            budget.prefilter.carry_calls,
+        );
+        let mut per_frame_pair = std::collections::BTreeMap::new();
+        for p in &exhaustive.pairs {
+            *per_frame_pair.entry((p.frame_a, p.frame_b)).or_insert(0usize) += 1;
+        }
+        let frame_index: Vec<u32> = exhaustive.frames.iter().map(|f| f.index).collect();
+        let mut best_possible = 0;
+        for (t, u) in huginn_core::search::window_pairs(frame_index.len(), budget.window) {
+            let allowed = bank.open();
+            let take = per_frame_pair
+                .get(&(frame_index[t], frame_index[u]))
+                .copied()
+                .unwrap_or(0)
+                .min(allowed);
+            bank.spend(take);
+            best_possible += take;
+        }
+        println!(
+            "    best possible under the prefilter's budget (overlaps known in advance): {:.3} of exhaustive's view pairs",
+            best_possible as f64 / exhaustive.pairs.len().max(1) as f64
+        );
+        all_calls[0] += exhaustive.summary.model_calls;
+        all_kept[0] += exhaustive.pairs.len();
+        for (k, (name, config)) in [("coarse pass", &bare), ("heading only", &heading_config)]
+            .into_iter()
+            .enumerate()
+        {
+            let (mined, mined_s) = run(&video, config);
+            let kept = keys(&exhaustive).intersection(&keys(&mined)).count();
+            all_calls[k + 1] += mined.summary.model_calls;
+            all_kept[k + 1] += kept;
+            println!(
+                "    prefilter, {name}: {:.3} of the calls ({}), {:.2}× the speed; keeps {:.3} of exhaustive's view pairs ({kept}) and {:.3} of its frame pairs; recall {:.3}",
+                mined.summary.model_calls as f64 / exhaustive.summary.model_calls as f64,
+                mined.summary.model_calls,
+                exhaustive_s / mined_s,
+                kept as f64 / exhaustive.pairs.len().max(1) as f64,
+                edges(&exhaustive).intersection(&edges(&mined)).count() as f64 / edges(&exhaustive).len().max(1) as f64,
+                recall(&truth, config, &mined)
+            );
+        }
+    }
+    for (k, name) in [(1, "coarse pass"), (2, "heading only")] {
+        println!(
+            "  all scenes, prefilter {name}: {:.3} of the calls, keeps {:.3} of exhaustive's view pairs",
+            all_calls[k] as f64 / all_calls[0] as f64,
+            all_kept[k] as f64 / all_kept[0].max(1) as f64
+        );
+    }
     println!("  peak resident memory: {:.0} MiB", peak_rss_mib());
 }

@@ -35,6 +35,38 @@ impl Default for RefineConfig {
     }
 }
 
+/// The prefilter's coarse pass: the no-weights estimator on small views of every
+/// combination, whose scores pick the combinations that get a full model call.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PrefilterConfig {
+    /// Off: the combinations are picked by the panoramas' relative heading alone.
+    pub coarse: bool,
+    /// Side of the coarse views, pixels.
+    pub coarse_size_px: u32,
+    /// Most keypoints per coarse view.
+    pub coarse_features: i32,
+    /// Fewest matches the coarse pass must explain for a combination to be worth a call.
+    pub coarse_threshold: f64,
+    /// Most full calls one frame pair may spend out of the calls others left unused.
+    pub most_calls_per_frame_pair: usize,
+    /// Most unused calls carried over to later frame pairs.
+    pub carry_calls: usize,
+}
+
+impl Default for PrefilterConfig {
+    fn default() -> Self {
+        Self {
+            coarse: true,
+            coarse_size_px: 224,
+            coarse_features: 500,
+            coarse_threshold: 5.0,
+            most_calls_per_frame_pair: 8,
+            carry_calls: 64,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PropagationConfig {
@@ -65,8 +97,9 @@ pub struct MineConfig {
     /// L: frames t < u are paired when u − t < window (in sampled frames).
     pub window: usize,
     pub search: SearchMode,
-    /// Prefilter: combinations kept per frame pair.
+    /// Prefilter: full model calls per frame pair, on average over the video.
     pub prefilter_keep: usize,
+    pub prefilter: PrefilterConfig,
     /// `sift`, `dust3r:…` (see huginn_pair::spec).
     pub model: String,
     /// τ; the model's own default when absent.
@@ -75,6 +108,9 @@ pub struct MineConfig {
     pub depth_model: Option<String>,
     pub device: String,
     pub camera_height_m: f64,
+    /// Camera-height prior: fit one floor to the samples of all of a frame pair's view pairs
+    /// (they share a baseline) instead of one per view pair.
+    pub pool_floor_per_frame_pair: bool,
     /// Pairs whose metric translation is shorter are near-duplicates and dropped.
     pub min_translation_m: f64,
     pub refine: RefineConfig,
@@ -95,11 +131,13 @@ impl Default for MineConfig {
             window: 20,
             search: SearchMode::Prefilter,
             prefilter_keep: 4,
+            prefilter: PrefilterConfig::default(),
             model: "sift".into(),
             threshold: None,
             depth_model: None,
             device: "cpu".into(),
             camera_height_m: 1.6,
+            pool_floor_per_frame_pair: true,
             min_translation_m: 0.25,
             refine: RefineConfig::default(),
             propagation: PropagationConfig::default(),
@@ -147,6 +185,25 @@ impl MineConfig {
         if self.prefilter_keep == 0 {
             return bad("prefilter_keep must be at least 1".into());
         }
+        let p = &self.prefilter;
+        if !(32..=1024).contains(&p.coarse_size_px) {
+            return bad(format!(
+                "prefilter.coarse_size_px {} must be in 32..=1024",
+                p.coarse_size_px
+            ));
+        }
+        if p.coarse_features < 50 {
+            return bad(format!(
+                "prefilter.coarse_features {} must be at least 50",
+                p.coarse_features
+            ));
+        }
+        if !(p.coarse_threshold.is_finite() && p.coarse_threshold > 0.0) {
+            return bad(format!(
+                "prefilter.coarse_threshold {} must be positive",
+                p.coarse_threshold
+            ));
+        }
         if !(self.camera_height_m > 0.0 && self.camera_height_m < 10.0) {
             return bad(format!("camera_height_m {} must be in (0, 10)", self.camera_height_m));
         }
@@ -169,9 +226,18 @@ impl MineConfig {
     }
 
     pub fn view_specs(&self) -> Vec<huginn_core::ViewSpec> {
+        self.views_of_size(self.size_px)
+    }
+
+    /// The same views at the coarse pass's size.
+    pub fn coarse_view_specs(&self) -> Vec<huginn_core::ViewSpec> {
+        self.views_of_size(self.prefilter.coarse_size_px)
+    }
+
+    fn views_of_size(&self, size_px: u32) -> Vec<huginn_core::ViewSpec> {
         self.yaws_deg
             .iter()
-            .map(|&y| huginn_core::ViewSpec::square(y, self.pitch_deg, self.fov_deg, self.size_px))
+            .map(|&y| huginn_core::ViewSpec::square(y, self.pitch_deg, self.fov_deg, size_px))
             .collect()
     }
 

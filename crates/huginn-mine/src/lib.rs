@@ -8,7 +8,7 @@ pub mod config;
 pub mod eval;
 mod frames;
 
-pub use config::{ConfigError, MineConfig, SearchMode};
+pub use config::{ConfigError, MineConfig, PrefilterConfig, SearchMode};
 
 use frames::Frames;
 use huginn_core::scale::{FloorFit, ScaleSource as CoreScaleSource};
@@ -16,6 +16,7 @@ use huginn_core::search;
 use huginn_core::{Quaternion, ViewSpec};
 use huginn_media::VideoReader;
 use huginn_pair::onnx::Device;
+use huginn_pair::sift::{SiftEstimator, SiftSettings};
 use huginn_pair::{DepthModel, PairEstimate, PairModel, View};
 use huginn_store::{Angles, FoundBy, FramePairRow, FrameRow, PairRow, ScaleSource};
 use nalgebra::{Rotation3, UnitQuaternion, Vector3};
@@ -58,6 +59,8 @@ pub struct Summary {
     pub window_calls: usize,
     pub refinement_calls: usize,
     pub propagation_calls: usize,
+    /// Combinations scored by the prefilter's coarse pass (cheap, not model calls).
+    pub coarse_estimates: usize,
     pub overlapping: usize,
     pub kept: usize,
     pub kept_by_window: usize,
@@ -85,7 +88,10 @@ pub struct Mined {
 pub struct Miner {
     config: MineConfig,
     specs: Vec<ViewSpec>,
+    coarse_specs: Vec<ViewSpec>,
     model: Box<dyn PairModel>,
+    /// The prefilter's coarse pass (the no-weights estimator, whatever the pair model).
+    coarse: Option<SiftEstimator>,
     depth: Option<Box<dyn DepthModel>>,
     tau: f64,
 }
@@ -123,10 +129,20 @@ impl Miner {
     /// With models built by the caller (tests use a depth oracle here).
     pub fn with_models(config: MineConfig, model: Box<dyn PairModel>, depth: Option<Box<dyn DepthModel>>) -> Self {
         let tau = config.threshold.unwrap_or_else(|| model.threshold());
+        let coarse = (config.search == SearchMode::Prefilter && config.prefilter.coarse).then(|| {
+            SiftEstimator::new(SiftSettings {
+                features: config.prefilter.coarse_features,
+                threshold: config.prefilter.coarse_threshold,
+                ..SiftSettings::default()
+            })
+            .expect("validated coarse settings")
+        });
         Self {
             specs: config.view_specs(),
+            coarse_specs: config.coarse_view_specs(),
             config,
             model,
+            coarse,
             depth,
             tau,
         }
@@ -165,6 +181,11 @@ impl Miner {
             }
         };
         self.model.clear_cache();
+        if let Some(c) = &mut self.coarse {
+            c.clear_cache();
+        }
+        let p = &self.config.prefilter;
+        let mut bank = search::CallBank::new(self.config.prefilter_keep, p.most_calls_per_frame_pair, p.carry_calls);
         let reader = VideoReader::open(video)?;
         let (pw, ph) = (reader.info().panorama.width, reader.info().panorama.height);
         let (ww, wh) = if pw > self.config.working_width {
@@ -172,7 +193,8 @@ impl Miner {
         } else {
             (pw, ph)
         };
-        let mut frames = Frames::new(self.config.window, self.specs.len(), self.config.propagation.enabled)?;
+        let views_per_frame = self.specs.len() * if self.coarse.is_some() { 2 } else { 1 };
+        let mut frames = Frames::new(self.config.window, views_per_frame, self.config.propagation.enabled)?;
         let mut frame_rows = Vec::new();
         let mut signatures: Vec<Vec<f32>> = Vec::new();
         let mut kept: Vec<Kept> = Vec::new();
@@ -203,7 +225,17 @@ impl Miner {
             for (t, u) in search::pairs_ending_at(u, self.config.window) {
                 stopped()?;
                 summary.frame_pairs_searched += 1;
-                let found = self.search_frame_pair(&mut frames, &signatures, t, u, FoundBy::Window, &mut summary)?;
+                // Only the prefilter is budgeted; exhaustive mode is the baseline it is held to.
+                let allowed = match self.config.search {
+                    SearchMode::Prefilter => bank.open(),
+                    SearchMode::Exhaustive => usize::MAX,
+                };
+                let before = summary.window_calls;
+                let found =
+                    self.search_frame_pair(&mut frames, &signatures, (t, u, allowed), FoundBy::Window, &mut summary)?;
+                if self.config.search == SearchMode::Prefilter {
+                    bank.spend(summary.window_calls - before);
+                }
                 counters.pairs_kept += found.len();
                 kept.extend(found);
             }
@@ -227,8 +259,13 @@ impl Miner {
                     stopped()?;
                     tried.insert((t, u));
                     summary.frame_pairs_searched += 1;
-                    let found =
-                        self.search_frame_pair(&mut frames, &signatures, t, u, FoundBy::Propagation, &mut summary)?;
+                    let found = self.search_frame_pair(
+                        &mut frames,
+                        &signatures,
+                        (t, u, self.config.prefilter_keep),
+                        FoundBy::Propagation,
+                        &mut summary,
+                    )?;
                     if !found.is_empty() {
                         edges.insert((t, u));
                         new_edges = true;
@@ -255,13 +292,13 @@ impl Miner {
         Ok(self.rows(frame_rows, kept, summary))
     }
 
-    /// Evaluates the view combinations of frames t < u, refines, scales and filters.
+    /// Evaluates the view combinations of frames t < u (at most `allowed` full calls with the
+    /// prefilter), refines, scales and filters.
     fn search_frame_pair(
         &mut self,
         frames: &mut Frames,
         signatures: &[Vec<f32>],
-        t: usize,
-        u: usize,
+        (t, u, allowed): (usize, usize, usize),
         found_by: FoundBy,
         summary: &mut Summary,
     ) -> Result<Vec<Kept>, MineError> {
@@ -269,7 +306,23 @@ impl Miner {
             SearchMode::Exhaustive => search::all_combinations(self.specs.len()),
             SearchMode::Prefilter => {
                 let (heading, _) = search::relative_heading(&signatures[t], &signatures[u]);
-                search::aligned_combinations(&self.config.yaws_deg, heading, self.config.prefilter_keep)
+                match self.coarse_scores(frames, t, u)? {
+                    Some(scores) => {
+                        summary.coarse_estimates += scores.len();
+                        search::ranked_combinations(
+                            &self.config.yaws_deg,
+                            heading,
+                            &scores,
+                            self.config.prefilter.coarse_threshold,
+                            allowed,
+                        )
+                    }
+                    None => search::aligned_combinations(
+                        &self.config.yaws_deg,
+                        heading,
+                        self.config.prefilter_keep.min(allowed),
+                    ),
+                }
             }
         };
         let mut views = Vec::with_capacity(combinations.len());
@@ -283,7 +336,9 @@ impl Miner {
             FoundBy::Window => summary.window_calls += estimates.len(),
             FoundBy::Propagation => summary.propagation_calls += estimates.len(),
         }
-        let mut out = Vec::new();
+        // Refine every overlapping combination first: the camera-height prior pools the floor
+        // seen by all of a frame pair's view pairs.
+        let mut overlapping = Vec::new();
         for ((i, j), estimate) in combinations.into_iter().zip(estimates) {
             if !self.passes(&estimate) {
                 continue;
@@ -297,12 +352,27 @@ impl Miner {
                 FoundBy::Window => summary.refinement_calls += calls,
                 FoundBy::Propagation => summary.propagation_calls += calls,
             }
-            let view_a = frames.view(t, &refined.0)?;
-            let floor = FloorFit {
-                camera_height_m: self.config.camera_height_m,
-                ..FloorFit::default()
+            overlapping.push((i, j, initial, initial_mu, refined, estimate));
+        }
+        let floor = FloorFit {
+            camera_height_m: self.config.camera_height_m,
+            ..FloorFit::default()
+        };
+        let pooled = if self.depth.is_none() && self.config.pool_floor_per_frame_pair {
+            pooled_floor_scale(overlapping.iter().map(|o| (&o.4.0, &o.5)), &floor)
+        } else {
+            None
+        };
+        let mut out = Vec::new();
+        for (i, j, initial, initial_mu, refined, estimate) in overlapping {
+            let scale = match pooled {
+                Some(fit) => Some(fit),
+                None if self.depth.is_none() && self.config.pool_floor_per_frame_pair => None,
+                None => {
+                    let view_a = frames.view(t, &refined.0)?;
+                    huginn_pair::scale::fit_scale(&estimate, &view_a, self.depth.as_deref_mut(), &floor)?
+                }
             };
-            let scale = huginn_pair::scale::fit_scale(&estimate, &view_a, self.depth.as_deref_mut(), &floor)?;
             let translation = estimate.pose.and_then(|p| p.translation);
             let (translation_m, sigma, source) = match (translation, scale) {
                 (Some(t), Some(s)) => (
@@ -339,6 +409,29 @@ impl Miner {
             });
         }
         Ok(out)
+    }
+
+    /// The coarse pass over every combination of frames t and u, in `all_combinations`
+    /// order: explained matches, 0 where the estimator found no pose. `None` without one.
+    fn coarse_scores(&mut self, frames: &mut Frames, t: usize, u: usize) -> Result<Option<Vec<f64>>, MineError> {
+        let Some(coarse) = &mut self.coarse else {
+            return Ok(None);
+        };
+        let mut views = Vec::with_capacity(self.coarse_specs.len().pow(2));
+        for (i, j) in search::all_combinations(self.coarse_specs.len()) {
+            views.push((
+                frames.view(t, &self.coarse_specs[i])?,
+                frames.view(u, &self.coarse_specs[j])?,
+            ));
+        }
+        let pairs: Vec<(&View, &View)> = views.iter().map(|(a, b)| (a, b)).collect();
+        Ok(Some(
+            coarse
+                .estimate_batch(&pairs)?
+                .iter()
+                .map(|e| if e.pose.is_some() { e.confidence } else { 0.0 })
+                .collect(),
+        ))
     }
 
     /// Maximises μ over yaw and pitch of both views within the call budget: first turn b
@@ -468,6 +561,27 @@ impl Miner {
             summary,
         }
     }
+}
+
+/// One camera-height scale for all view pairs of a frame pair: their views share the two
+/// camera centres, so every pose with a translation (`|t| = 1` in its own unit) has the same
+/// unit, and their floor samples, placed in frame t's level panorama, form one larger floor.
+fn pooled_floor_scale<'a>(
+    view_pairs: impl Iterator<Item = (&'a ViewSpec, &'a PairEstimate)>,
+    floor: &FloorFit,
+) -> Option<huginn_core::scale::ScaleFit> {
+    let mut candidates = Vec::new();
+    for (a, estimate) in view_pairs {
+        if estimate.pose.is_some_and(|p| p.translation.is_some()) {
+            candidates.extend(huginn_core::scale::floor_candidates(
+                &estimate.depth_samples,
+                &a.intrinsics(),
+                &a.pano_from_camera(),
+                floor,
+            ));
+        }
+    }
+    huginn_core::scale::fit_floor(&candidates, floor)
 }
 
 /// The panorama-to-panorama pose of a frame pair from its view pairs. A view pair's

@@ -77,6 +77,9 @@ fn mining_synthetic_scenes_meets_the_goals() {
         let r = evaluate_mined(&truth, &config, &mined);
         eprintln!("{}: {:?}\n   {:?}", kind.name(), mined.summary, r);
         assert!(r.stored_pairs >= 10, "{}: {r:?}", kind.name());
+        // The camera-height prior, one floor per frame pair: within 10% (the goal).
+        let scale = r.median_scale_error.expect("some pairs are scaled");
+        assert!(scale <= 0.10, "{}: median scale error {scale:.3}", kind.name());
         rows.push(r);
         // Every stored pair is complete and its scale source is explicit.
         for p in &mined.pairs {
@@ -106,8 +109,9 @@ fn mining_synthetic_scenes_meets_the_goals() {
     assert!(direction <= 3.0, "direction {direction:.2}°");
 }
 
-/// The prefilter spends a quarter of exhaustive mode's window calls; it keeps the frame
-/// pairs exhaustive mode keeps (the frame graph), and most of its view pairs.
+/// The prefilter spends at most a quarter of exhaustive mode's window calls; it keeps the
+/// frame pairs exhaustive mode keeps (the frame graph), and with its coarse pass more of the
+/// view pairs than the heading alone picks.
 #[test]
 fn prefilter_against_exhaustive() {
     let dir = tempfile::tempdir().unwrap();
@@ -132,6 +136,17 @@ fn prefilter_against_exhaustive() {
         None,
     );
     let prefilter = mine(dir.path(), &base, None);
+    let heading_only = mine(
+        dir.path(),
+        &MineConfig {
+            prefilter: huginn_mine::PrefilterConfig {
+                coarse: false,
+                ..Default::default()
+            },
+            ..base.clone()
+        },
+        None,
+    );
     let edges = |m: &Mined| m.pairs.iter().map(|p| (p.frame_a, p.frame_b)).collect::<BTreeSet<_>>();
     let keys = |m: &Mined| {
         m.pairs
@@ -151,8 +166,24 @@ fn prefilter_against_exhaustive() {
         prefilter.pairs.len(),
         exhaustive.pairs.len()
     );
+    let heading_view_pairs =
+        keys(&exhaustive).intersection(&keys(&heading_only)).count() as f64 / keys(&exhaustive).len() as f64;
+    eprintln!(
+        "heading only: {:.3} of the calls; keeps {heading_view_pairs:.3} of exhaustive's view pairs",
+        heading_only.summary.model_calls as f64 / exhaustive.summary.model_calls as f64
+    );
     assert!(calls <= 0.25 + 1e-9, "call ratio {calls}");
     assert!(frame_pairs >= 0.95, "frame pairs kept {frame_pairs:.3}");
+    assert!(
+        view_pairs > heading_view_pairs,
+        "coarse pass {view_pairs:.3} vs heading {heading_view_pairs:.3}"
+    );
+    // Every combination of every frame pair was scored by the coarse pass, none by a model call.
+    assert_eq!(
+        prefilter.summary.coarse_estimates,
+        16 * prefilter.summary.frame_pairs_searched
+    );
+    assert_eq!(heading_only.summary.coarse_estimates, 0);
 }
 
 /// Metric scale with a depth model (the truth, test-only) within 3%.

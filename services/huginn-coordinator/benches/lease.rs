@@ -42,7 +42,7 @@ fn main() -> anyhow::Result<()> {
 
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     let redis_pid = redis.pid().unwrap_or(0);
-    let (elapsed, cycles, cpu) = runtime.block_on(async {
+    let (elapsed, cycles, cpu, ceiling) = runtime.block_on(async {
         let channel = Channel::from_shared(url.clone())?.connect().await?;
         let specs: Vec<pb::VideoSpec> = (0..videos)
             .map(|i| pb::VideoSpec {
@@ -99,7 +99,31 @@ fn main() -> anyhow::Result<()> {
         }
         let after = cpu_split(pid, redis_pid);
         let used: Vec<f64> = after.iter().zip(&before).map(|(a, b)| a - b).collect();
-        anyhow::Ok((started.elapsed(), cycles, used))
+        let elapsed = started.elapsed();
+
+        // The ceiling gRPC alone sets on this machine: the same clients making as many calls
+        // (two per cycle) to the coordinator's health check, which does no I/O at all.
+        let calls = 2 * cycles;
+        let next = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let started = Instant::now();
+        let mut tasks = Vec::new();
+        for w in 0..workers {
+            let mut health = tonic_health::pb::health_client::HealthClient::new(channels[w % channels.len()].clone());
+            let next = next.clone();
+            tasks.push(tokio::spawn(async move {
+                while next.fetch_add(1, std::sync::atomic::Ordering::Relaxed) < calls {
+                    health
+                        .check(tonic_health::pb::HealthCheckRequest { service: String::new() })
+                        .await?;
+                }
+                anyhow::Ok(())
+            }));
+        }
+        for t in tasks {
+            t.await??;
+        }
+        let ceiling = calls as f64 / started.elapsed().as_secs_f64();
+        anyhow::Ok((elapsed, cycles, used, ceiling))
     })?;
     anyhow::ensure!(cycles == videos, "{cycles} cycles for {videos} videos");
     let peak_kib = std::fs::read_to_string(format!("/proc/{pid}/status"))
@@ -157,6 +181,11 @@ fn main() -> anyhow::Result<()> {
     println!(
         "  postgres:        {:.3} transactions per cycle (batched lease and attempt records)",
         commits / cycles as f64
+    );
+    println!(
+        "  gRPC alone:      {ceiling:.0} no-op calls/s (health checks, same clients) = at most {:.0} cycles/s, {:.3} of redis-benchmark: the ceiling any coordinator behind two unary RPCs per cycle has on this machine",
+        ceiling / 2.0,
+        ceiling / 2.0 / rb_rate
     );
     println!("  coordinator peak memory (VmHWM): {:.1} MiB", peak_kib as f64 / 1024.0);
     println!(
