@@ -12,7 +12,7 @@
 //! minutes on two cores; every buffer the defaults have (window of panoramas, view and
 //! keypoint caches, frames spilled for propagation) is still there.
 
-use huginn_mine::config::RefineConfig;
+use huginn_mine::config::{PrefilterConfig, RefineConfig};
 use huginn_mine::{MineConfig, Miner};
 use huginn_synth::{SceneKind, SynthConfig};
 use std::path::{Path, PathBuf};
@@ -26,6 +26,10 @@ fn settings() -> MineConfig {
         window: 8,
         refine: RefineConfig {
             max_calls: 1,
+            ..Default::default()
+        },
+        prefilter: PrefilterConfig {
+            coarse_size_px: 128,
             ..Default::default()
         },
         ..MineConfig::default()
