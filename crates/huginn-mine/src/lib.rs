@@ -393,6 +393,10 @@ impl Miner {
                 summary.near_duplicates += 1;
                 continue;
             }
+            // The samples served the scale fit; a kept pair lives until the video ends, so
+            // holding them would make memory grow with the video's length.
+            let mut estimate = estimate;
+            estimate.depth_samples = Vec::new();
             out.push(Kept {
                 t,
                 u,
