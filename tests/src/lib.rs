@@ -284,6 +284,19 @@ pub fn cpu_seconds(pid: u32) -> f64 {
     ticks / 100.0
 }
 
+/// Peak resident memory (VmHWM) of a process so far, in MiB, from /proc; 0 where unknown.
+pub fn peak_rss_mib(pid: u32) -> f64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse::<f64>().ok()))
+        })
+        .unwrap_or(0.0)
+        / 1024.0
+}
+
 /// CPU seconds used so far by every process whose command name is `name`.
 pub fn cpu_seconds_of(name: &str) -> f64 {
     let Ok(dir) = std::fs::read_dir("/proc") else {

@@ -37,15 +37,7 @@ fn settings() -> MineConfig {
 }
 
 fn peak_rss_mib() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .map(|l| l.split_whitespace().nth(1).unwrap_or("0").parse::<f64>().unwrap_or(0.0))
-        })
-        .unwrap_or(0.0)
-        / 1024.0
+    huginn_tests::peak_rss_mib(std::process::id())
 }
 
 /// The child: mines one video and prints one line of figures.

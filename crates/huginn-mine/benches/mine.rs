@@ -18,15 +18,7 @@ use std::path::Path;
 use std::time::Instant;
 
 fn peak_rss_mib() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .map(|l| l.split_whitespace().nth(1).unwrap_or("0").parse::<f64>().unwrap_or(0.0))
-        })
-        .unwrap_or(0.0)
-        / 1024.0
+    huginn_tests::peak_rss_mib(std::process::id())
 }
 
 fn run(video: &Path, config: &MineConfig) -> (Mined, f64) {
@@ -68,14 +60,8 @@ fn main() {
         let (full, full_s) = run(&dir.path().join("video.mp4"), &MineConfig::default());
         let s = &full.summary;
         println!(
-            "  street, defaults (prefilter, refinement, propagation): {:.3} video-s per wall-s ({full_s:.1} s), {} model calls ({} window, {} refinement, {} propagation) and {} coarse estimates, {} pairs kept, {:.2} calls per kept pair",
+            "  street, defaults (prefilter, refinement, propagation): {:.3} video-s per wall-s ({full_s:.1} s); {s}; {:.2} calls per kept pair",
             seconds / full_s,
-            s.model_calls,
-            s.window_calls,
-            s.refinement_calls,
-            s.propagation_calls,
-            s.coarse_estimates,
-            s.kept,
             s.model_calls as f64 / s.kept.max(1) as f64
         );
     }

@@ -76,6 +76,28 @@ pub struct Summary {
     pub frame_pairs_kept: usize,
 }
 
+/// One line for people: what the run spent and what it kept.
+impl std::fmt::Display for Summary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} frames, {} model calls ({} window, {} refinement, {} propagation) and {} coarse estimates, \
+             {} pairs kept ({} by propagation) over {} frame pairs, {} without a metric scale, {} near-duplicates dropped",
+            self.frames,
+            self.model_calls,
+            self.window_calls,
+            self.refinement_calls,
+            self.propagation_calls,
+            self.coarse_estimates,
+            self.kept,
+            self.kept_by_propagation,
+            self.frame_pairs_kept,
+            self.unscaled,
+            self.near_duplicates
+        )
+    }
+}
+
 /// A video's results, ready for `Store::commit`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Mined {
@@ -184,8 +206,10 @@ impl Miner {
         if let Some(c) = &mut self.coarse {
             c.clear_cache();
         }
+        // Only the prefilter is budgeted; exhaustive mode is the baseline it is held to.
         let p = &self.config.prefilter;
-        let mut bank = search::CallBank::new(self.config.prefilter_keep, p.most_calls_per_frame_pair, p.carry_calls);
+        let mut bank = (self.config.search == SearchMode::Prefilter)
+            .then(|| search::CallBank::new(self.config.prefilter_keep, p.most_calls_per_frame_pair, p.carry_calls));
         let reader = VideoReader::open(video)?;
         let (pw, ph) = (reader.info().panorama.width, reader.info().panorama.height);
         let (ww, wh) = if pw > self.config.working_width {
@@ -225,15 +249,11 @@ impl Miner {
             for (t, u) in search::pairs_ending_at(u, self.config.window) {
                 stopped()?;
                 summary.frame_pairs_searched += 1;
-                // Only the prefilter is budgeted; exhaustive mode is the baseline it is held to.
-                let allowed = match self.config.search {
-                    SearchMode::Prefilter => bank.open(),
-                    SearchMode::Exhaustive => usize::MAX,
-                };
+                let allowed = bank.as_mut().map_or(usize::MAX, search::CallBank::open);
                 let before = summary.window_calls;
                 let found =
                     self.search_frame_pair(&mut frames, &signatures, (t, u, allowed), FoundBy::Window, &mut summary)?;
-                if self.config.search == SearchMode::Prefilter {
+                if let Some(bank) = &mut bank {
                     bank.spend(summary.window_calls - before);
                 }
                 counters.pairs_kept += found.len();
@@ -325,10 +345,7 @@ impl Miner {
                 }
             }
         };
-        let mut views = Vec::with_capacity(combinations.len());
-        for &(i, j) in &combinations {
-            views.push((frames.view(t, &self.specs[i])?, frames.view(u, &self.specs[j])?));
-        }
+        let views = combination_views(frames, (t, u), &self.specs, &combinations)?;
         let pairs: Vec<(&View, &View)> = views.iter().map(|(a, b)| (a, b)).collect();
         let estimates = self.model.estimate_batch(&pairs)?;
         summary.model_calls += estimates.len();
@@ -358,20 +375,17 @@ impl Miner {
             camera_height_m: self.config.camera_height_m,
             ..FloorFit::default()
         };
-        let pooled = if self.depth.is_none() && self.config.pool_floor_per_frame_pair {
-            pooled_floor_scale(overlapping.iter().map(|o| (&o.4.0, &o.5)), &floor)
-        } else {
-            None
-        };
+        let pool_floor = self.depth.is_none() && self.config.pool_floor_per_frame_pair;
+        let pooled = pool_floor
+            .then(|| pooled_floor_scale(overlapping.iter().map(|o| (&o.4.0, &o.5)), &floor))
+            .flatten();
         let mut out = Vec::new();
         for (i, j, initial, initial_mu, refined, estimate) in overlapping {
-            let scale = match pooled {
-                Some(fit) => Some(fit),
-                None if self.depth.is_none() && self.config.pool_floor_per_frame_pair => None,
-                None => {
-                    let view_a = frames.view(t, &refined.0)?;
-                    huginn_pair::scale::fit_scale(&estimate, &view_a, self.depth.as_deref_mut(), &floor)?
-                }
+            let scale = if pool_floor {
+                pooled
+            } else {
+                let view_a = frames.view(t, &refined.0)?;
+                huginn_pair::scale::fit_scale(&estimate, &view_a, self.depth.as_deref_mut(), &floor)?
             };
             let translation = estimate.pose.and_then(|p| p.translation);
             let (translation_m, sigma, source) = match (translation, scale) {
@@ -421,13 +435,8 @@ impl Miner {
         let Some(coarse) = &mut self.coarse else {
             return Ok(None);
         };
-        let mut views = Vec::with_capacity(self.coarse_specs.len().pow(2));
-        for (i, j) in search::all_combinations(self.coarse_specs.len()) {
-            views.push((
-                frames.view(t, &self.coarse_specs[i])?,
-                frames.view(u, &self.coarse_specs[j])?,
-            ));
-        }
+        let combinations = search::all_combinations(self.coarse_specs.len());
+        let views = combination_views(frames, (t, u), &self.coarse_specs, &combinations)?;
         let pairs: Vec<(&View, &View)> = views.iter().map(|(a, b)| (a, b)).collect();
         Ok(Some(
             coarse
@@ -565,6 +574,19 @@ impl Miner {
             summary,
         }
     }
+}
+
+/// The views of frames t and u that `combinations` pair up, `specs` giving each index's view.
+fn combination_views(
+    frames: &mut Frames,
+    (t, u): (usize, usize),
+    specs: &[ViewSpec],
+    combinations: &[(usize, usize)],
+) -> Result<Vec<(View, View)>, MineError> {
+    combinations
+        .iter()
+        .map(|&(i, j)| Ok((frames.view(t, &specs[i])?, frames.view(u, &specs[j])?)))
+        .collect()
 }
 
 /// One camera-height scale for all view pairs of a frame pair: their views share the two

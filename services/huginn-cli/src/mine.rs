@@ -192,22 +192,7 @@ pub fn mine_videos(miner: &mut Miner, videos: &[PathBuf], db: &str, show_progres
             store.finish_attempt(&lease, Outcome::Completed, None).await?;
             anyhow::Ok(())
         })??;
-        let s = &mined.summary;
-        lines.push(format!(
-            "{id}: {} frames, {} model calls ({} window, {} refinement, {} propagation) and {} coarse \
-             estimates, {} pairs kept ({} by propagation) over {} frame pairs, {} without a metric scale, {} near-duplicates dropped",
-            s.frames,
-            s.model_calls,
-            s.window_calls,
-            s.refinement_calls,
-            s.propagation_calls,
-            s.coarse_estimates,
-            s.kept,
-            s.kept_by_propagation,
-            s.frame_pairs_kept,
-            s.unscaled,
-            s.near_duplicates
-        ));
+        lines.push(format!("{id}: {}", mined.summary));
     }
     lines.push(format!("stored in {db}"));
     Ok(lines.join("\n"))

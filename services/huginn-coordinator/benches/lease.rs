@@ -126,14 +126,7 @@ fn main() -> anyhow::Result<()> {
         anyhow::Ok((elapsed, cycles, used, ceiling))
     })?;
     anyhow::ensure!(cycles == videos, "{cycles} cycles for {videos} videos");
-    let peak_kib = std::fs::read_to_string(format!("/proc/{pid}/status"))
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse::<u64>().ok()))
-        })
-        .unwrap_or(0);
+    let peak_mib = huginn_tests::peak_rss_mib(pid);
     let commits: f64 = db
         .query("SELECT xact_commit FROM pg_stat_database WHERE datname = current_database()")
         .parse()
@@ -187,7 +180,7 @@ fn main() -> anyhow::Result<()> {
         ceiling / 2.0,
         ceiling / 2.0 / rb_rate
     );
-    println!("  coordinator peak memory (VmHWM): {:.1} MiB", peak_kib as f64 / 1024.0);
+    println!("  coordinator peak memory (VmHWM): {peak_mib:.1} MiB");
     println!(
         "  CPU seconds during the run: coordinator {:.2}, postgres {:.2}, redis {:.2}, simulated workers {:.2} (2 cores: {:.2} available)",
         cpu[0],
