@@ -9,7 +9,7 @@
 //! mode's view pairs and frame pairs it keeps, and the recall of each against the truth.
 
 use huginn_mine::config::{PrefilterConfig, PropagationConfig, RefineConfig};
-use huginn_mine::eval::evaluate;
+use huginn_mine::eval::{correct_pairs, evaluate};
 use huginn_mine::{MineConfig, Mined, Miner, SearchMode};
 use huginn_store::StoredPair;
 use huginn_synth::{SceneKind, SynthConfig, Truth};
@@ -94,17 +94,28 @@ fn main() {
             .map(|p| (p.frame_a, p.frame_b, p.view_a, p.view_b))
             .collect::<BTreeSet<_>>()
     };
-    let (mut all_calls, mut all_kept) = ([0usize; 3], [0usize; 3]);
+    let (mut all_calls, mut all_kept, mut all_correct) = ([0usize; 3], [0usize; 3], [0usize; 3]);
     for (kind, seed) in [(SceneKind::Street, 9), (SceneKind::Room, 4), (SceneKind::Loop, 4)] {
         let dir = tempfile::tempdir().unwrap();
         let truth = synth(dir.path(), kind, seed, seconds);
         let video = dir.path().join("video.mp4");
         let (exhaustive, exhaustive_s) = run(&video, &exhaustive_config);
+        // Exhaustive mode's own mistakes (views that truly share under 10%) are no loss when
+        // a prefilter skips them, so its correct pairs are counted apart.
+        let stored: Vec<StoredPair> = exhaustive.pairs.iter().map(StoredPair::from).collect();
+        let correct: BTreeSet<_> = exhaustive
+            .pairs
+            .iter()
+            .zip(correct_pairs(&truth, &stored))
+            .filter(|(_, c)| *c)
+            .map(|(p, _)| (p.frame_a, p.frame_b, p.view_a, p.view_b))
+            .collect();
         println!(
-            "  {}: exhaustive {} calls, {} view pairs on {} frame pairs, recall {:.3} ({exhaustive_s:.0} s)",
+            "  {}: exhaustive {} calls, {} view pairs ({} correct) on {} frame pairs, recall {:.3} ({exhaustive_s:.0} s)",
             kind.name(),
             exhaustive.summary.model_calls,
             exhaustive.pairs.len(),
+            correct.len(),
             edges(&exhaustive).len(),
             recall(&truth, &exhaustive_config, &exhaustive)
         );
@@ -138,20 +149,24 @@ fn main() {
         );
         all_calls[0] += exhaustive.summary.model_calls;
         all_kept[0] += exhaustive.pairs.len();
+        all_correct[0] += correct.len();
         for (k, (name, config)) in [("coarse pass", &bare), ("heading only", &heading_config)]
             .into_iter()
             .enumerate()
         {
             let (mined, mined_s) = run(&video, config);
             let kept = keys(&exhaustive).intersection(&keys(&mined)).count();
+            let kept_correct = correct.intersection(&keys(&mined)).count();
             all_calls[k + 1] += mined.summary.model_calls;
             all_kept[k + 1] += kept;
+            all_correct[k + 1] += kept_correct;
             println!(
-                "    prefilter, {name}: {:.3} of the calls ({}), {:.2}× the speed; keeps {:.3} of exhaustive's view pairs ({kept}) and {:.3} of its frame pairs; recall {:.3}",
+                "    prefilter, {name}: {:.3} of the calls ({}), {:.2}× the speed; keeps {:.3} of exhaustive's view pairs ({kept}), {:.3} of its correct ones and {:.3} of its frame pairs; recall {:.3}",
                 mined.summary.model_calls as f64 / exhaustive.summary.model_calls as f64,
                 mined.summary.model_calls,
                 exhaustive_s / mined_s,
                 kept as f64 / exhaustive.pairs.len().max(1) as f64,
+                kept_correct as f64 / correct.len().max(1) as f64,
                 edges(&exhaustive).intersection(&edges(&mined)).count() as f64 / edges(&exhaustive).len().max(1) as f64,
                 recall(&truth, config, &mined)
             );
@@ -159,9 +174,10 @@ fn main() {
     }
     for (k, name) in [(1, "coarse pass"), (2, "heading only")] {
         println!(
-            "  all scenes, prefilter {name}: {:.3} of the calls, keeps {:.3} of exhaustive's view pairs",
+            "  all scenes, prefilter {name}: {:.3} of the calls, keeps {:.3} of exhaustive's view pairs and {:.3} of its correct ones",
             all_calls[k] as f64 / all_calls[0] as f64,
-            all_kept[k] as f64 / all_kept[0].max(1) as f64
+            all_kept[k] as f64 / all_kept[0].max(1) as f64,
+            all_correct[k] as f64 / all_correct[0].max(1) as f64
         );
     }
     println!("  peak resident memory: {:.0} MiB", peak_rss_mib());

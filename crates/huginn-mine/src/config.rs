@@ -47,6 +47,10 @@ pub struct PrefilterConfig {
     /// Most keypoints per coarse view.
     pub coarse_features: i32,
     /// Fewest matches the coarse pass must explain for a combination to be worth a call.
+    /// 6 rather than 5: every call spent on a combination the coarse pass only faintly
+    /// matched is a call a nearby frame pair with several true overlaps lacks (calibrated on
+    /// 20-s rooms and a loop against exhaustive mode's correct pairs: 0.77–0.85 kept at 5,
+    /// 0.85–0.90 at 6, fewer calls; 7 starts losing frame pairs).
     pub coarse_threshold: f64,
     /// Most full calls one frame pair may spend out of the calls others left unused.
     pub most_calls_per_frame_pair: usize,
@@ -60,7 +64,7 @@ impl Default for PrefilterConfig {
             coarse: true,
             coarse_size_px: 224,
             coarse_features: 500,
-            coarse_threshold: 5.0,
+            coarse_threshold: 6.0,
             most_calls_per_frame_pair: 8,
             carry_calls: 64,
         }

@@ -62,6 +62,33 @@ fn both_ways(
     (forward.overlap.min(backward.overlap), forward)
 }
 
+/// Which of `pairs` are correct (their stored views truly share at least
+/// [`CORRECT_OVERLAP`] both ways), in order: what a comparison of two searches counts when
+/// one search's wrong pairs should not count for it.
+pub fn correct_pairs(truth: &Truth, pairs: &[StoredPair]) -> Vec<bool> {
+    let mut oracle = Oracle::new(truth);
+    pairs
+        .iter()
+        .map(|p| {
+            let (a, b) = stored_views(p);
+            both_ways(&mut oracle, truth, p.time_a_s, &a, p.time_b_s, &b).0 >= CORRECT_OVERLAP
+        })
+        .collect()
+}
+
+/// A stored pair's two views, as stored (refined).
+fn stored_views(p: &StoredPair) -> (ViewSpec, ViewSpec) {
+    let spec = |yaw_deg: f64, pitch_deg: f64| ViewSpec {
+        yaw_deg,
+        pitch_deg,
+        roll_deg: 0.0,
+        fov_deg: p.fov_deg,
+        width: p.size_px,
+        height: p.size_px,
+    };
+    (spec(p.a.yaw_deg, p.a.pitch_deg), spec(p.b.yaw_deg, p.b.pitch_deg))
+}
+
 /// `frame_times`: the sampled frames' times (the frames table); `model_calls`: from the
 /// stored summary, when there is one.
 pub fn evaluate(
@@ -73,23 +100,12 @@ pub fn evaluate(
 ) -> Report {
     let mut oracle = Oracle::new(truth);
     let specs = config.view_specs();
-    let spec_of = |yaw: f64, pitch: f64, p: &StoredPair| ViewSpec {
-        yaw_deg: yaw,
-        pitch_deg: pitch,
-        roll_deg: 0.0,
-        fov_deg: p.fov_deg,
-        width: p.size_px,
-        height: p.size_px,
-    };
     let (mut correct, mut rotation, mut direction, mut scale) = (0, Vec::new(), Vec::new(), Vec::new());
     let mut scaled = 0;
     let mut stored_keys = BTreeSet::new();
     for p in pairs {
         stored_keys.insert((p.time_a_s.to_bits(), p.time_b_s.to_bits(), p.view_a, p.view_b));
-        let (a, b) = (
-            spec_of(p.a.yaw_deg, p.a.pitch_deg, p),
-            spec_of(p.b.yaw_deg, p.b.pitch_deg, p),
-        );
+        let (a, b) = stored_views(p);
         let (overlap, true_pair) = both_ways(&mut oracle, truth, p.time_a_s, &a, p.time_b_s, &b);
         if overlap < CORRECT_OVERLAP {
             continue;

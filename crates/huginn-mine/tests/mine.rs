@@ -1,6 +1,6 @@
 //! The pipeline on synthetic videos, measured against their truth.
 
-use huginn_mine::eval::{Report, evaluate};
+use huginn_mine::eval::{Report, correct_pairs, evaluate};
 use huginn_mine::{MineConfig, Mined, Miner, SearchMode};
 use huginn_pair::{DepthMap, DepthModel, PairError, View};
 use huginn_store::StoredPair;
@@ -115,7 +115,7 @@ fn mining_synthetic_scenes_meets_the_goals() {
 #[test]
 fn prefilter_against_exhaustive() {
     let dir = tempfile::tempdir().unwrap();
-    synth(dir.path(), SceneKind::Street, 5, 8.0);
+    let truth = synth(dir.path(), SceneKind::Street, 5, 8.0);
     let base = MineConfig {
         refine: huginn_mine::config::RefineConfig {
             enabled: false,
@@ -165,6 +165,28 @@ fn prefilter_against_exhaustive() {
         view_pairs,
         prefilter.pairs.len(),
         exhaustive.pairs.len()
+    );
+    // Exhaustive mode's correct pairs, counted pair by pair, agree with the evaluation's count.
+    let stored: Vec<StoredPair> = exhaustive.pairs.iter().map(StoredPair::from).collect();
+    let correct: BTreeSet<_> = exhaustive
+        .pairs
+        .iter()
+        .zip(correct_pairs(&truth, &stored))
+        .filter(|(_, c)| *c)
+        .map(|(p, _)| (p.frame_a, p.frame_b, p.view_a, p.view_b))
+        .collect();
+    let exhaustive_config = MineConfig {
+        search: SearchMode::Exhaustive,
+        ..base.clone()
+    };
+    assert_eq!(
+        correct.len(),
+        evaluate_mined(&truth, &exhaustive_config, &exhaustive).correct_pairs
+    );
+    let correct_kept = correct.intersection(&keys(&prefilter)).count() as f64 / correct.len().max(1) as f64;
+    eprintln!(
+        "prefilter keeps {correct_kept:.3} of exhaustive's {} correct view pairs",
+        correct.len()
     );
     let heading_view_pairs =
         keys(&exhaustive).intersection(&keys(&heading_only)).count() as f64 / keys(&exhaustive).len() as f64;

@@ -246,14 +246,25 @@ impl Queue {
     }
 
     pub async fn complete(&self, lease: &LeaseRef) -> Result<Completed> {
+        Ok(self.complete_many(std::slice::from_ref(lease)).await?.remove(0))
+    }
+
+    /// Completes several leases in one script, answering each in order.
+    pub async fn complete_many(&self, leases: &[LeaseRef]) -> Result<Vec<Completed>> {
         let mut inv = self.invocation(&self.scripts.complete);
-        inv.arg(&lease.video_id).arg(lease.epoch).arg(&lease.worker);
-        let out: String = inv.invoke_async(&mut self.conn.clone()).await?;
-        Ok(match out.as_str() {
-            "ok" => Completed::Ok,
-            "cancelled" => Completed::Cancelled,
-            _ => Completed::Lost,
-        })
+        for lease in leases {
+            inv.arg(&lease.video_id).arg(lease.epoch).arg(&lease.worker);
+        }
+        let out: Vec<String> = inv.invoke_async(&mut self.conn.clone()).await?;
+        // One answer per lease; a missing one (never expected) reads as lost, which is safe:
+        // the worker stops and the lease expires into a retry.
+        Ok((0..leases.len())
+            .map(|k| match out.get(k).map(String::as_str) {
+                Some("ok") => Completed::Ok,
+                Some("cancelled") => Completed::Cancelled,
+                _ => Completed::Lost,
+            })
+            .collect())
     }
 
     /// A failed attempt; `unit` is the backoff's jitter draw in [0, 1).

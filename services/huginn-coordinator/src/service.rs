@@ -7,6 +7,8 @@
 //! * Complete, Fail, Release: the holder check in Redis first (it decides, atomically, who
 //!   holds the lease), then Postgres. If the coordinator dies in between, Postgres still
 //!   says leased and reconcile queues the video again: work may be repeated, never lost.
+//!   Concurrent Completes go as one batch (one script checks every holder, one transaction
+//!   records them), each answered by its own lease's outcome.
 
 use crate::batch::Batcher;
 use crate::queue::{Claimed, Completed, Failed, LeaseRef, Queue, Renewed};
@@ -34,6 +36,7 @@ struct Inner {
     settings: LeaseSettings,
     leaser: Batcher<String, Result<Option<Granted>, Status>>,
     ender: Batcher<AttemptEnd, Result<(), Status>>,
+    completer: Batcher<LeaseRef, Result<(), Status>>,
 }
 
 /// The coordinator's state, shared by both services. Cheap to clone.
@@ -108,6 +111,15 @@ impl Coordinator {
                 }
             })
         };
+        // Completions take both steps in one batch: one Redis script and one Postgres
+        // transaction for every Complete that waited.
+        let completer = {
+            let (cluster, queue) = (cluster.clone(), queue.clone());
+            Batcher::spawn(1, 512, move |leases: Vec<LeaseRef>| {
+                let (cluster, queue) = (cluster.clone(), queue.clone());
+                async move { complete_batch(&cluster, &queue, leases).await }
+            })
+        };
         Ok(Self {
             inner: Arc::new(Inner {
                 cluster,
@@ -116,6 +128,7 @@ impl Coordinator {
                 settings,
                 leaser,
                 ender,
+                completer,
             }),
         })
     }
@@ -311,6 +324,47 @@ async fn lease_batch(
     }
     answers.resize_with(n, || Ok(None));
     answers
+}
+
+/// One batch of Complete requests: end the leases in Redis (only live holders), then record
+/// the completed attempts in Postgres, fenced by epoch.
+async fn complete_batch(cluster: &Cluster, queue: &Queue, leases: Vec<LeaseRef>) -> Vec<Result<(), Status>> {
+    let completed = match queue.complete_many(&leases).await {
+        Ok(c) => c,
+        Err(e) => {
+            let status = redis_status(e);
+            return leases.iter().map(|_| Err(status.clone())).collect();
+        }
+    };
+    let ends: Vec<AttemptEnd> = leases
+        .iter()
+        .zip(&completed)
+        .filter(|(_, c)| matches!(c, Completed::Ok))
+        .map(|(lease, _)| AttemptEnd {
+            video_id: lease.video_id.clone(),
+            epoch: lease.epoch,
+            outcome: Outcome::Completed,
+            error: None,
+            next: VideoState::Done,
+        })
+        .collect();
+    let recorded = if ends.is_empty() {
+        Ok(())
+    } else {
+        cluster.end_attempts(&ends).await.map(|_| ()).map_err(store_status)
+    };
+    leases
+        .iter()
+        .zip(completed)
+        .map(|(lease, c)| match c {
+            Completed::Ok => recorded.clone(),
+            Completed::Cancelled => Err(Status::failed_precondition(format!(
+                "video {}: its job was cancelled",
+                lease.video_id
+            ))),
+            Completed::Lost => Err(lost(lease)),
+        })
+        .collect()
 }
 
 async fn fix_epoch(queue: &Queue, claimed: &Claimed, epoch: i64) {
@@ -676,24 +730,11 @@ impl pb::work_server::Work for Coordinator {
             let span = tracing::Span::current();
             span.record("video_id", lease.video_id.as_str());
             span.record("epoch", lease.epoch);
-            match self.inner.queue.complete(&lease).await.map_err(redis_status)? {
-                Completed::Ok => {}
-                Completed::Cancelled => {
-                    return Err(Status::failed_precondition(format!(
-                        "video {}: its job was cancelled",
-                        lease.video_id
-                    )));
-                }
-                Completed::Lost => return Err(lost(&lease)),
-            }
-            self.end_attempt(AttemptEnd {
-                video_id: lease.video_id,
-                epoch: lease.epoch,
-                outcome: Outcome::Completed,
-                error: None,
-                next: VideoState::Done,
-            })
-            .await?;
+            self.inner
+                .completer
+                .call(lease)
+                .await
+                .unwrap_or_else(|| Err(Status::unavailable("the coordinator is stopping")))?;
             Ok(Response::new(pb::CompleteResponse {}))
         })
         .await

@@ -575,3 +575,58 @@ async fn tokens_guard_each_service_separately() {
     assert!(c.work.lease(request).await.unwrap().into_inner().assignment.is_none());
     c.stop().await;
 }
+
+#[tokio::test]
+async fn concurrent_completions_are_answered_each_by_its_own_lease() {
+    // Completions that arrive together share one Redis script and one Postgres transaction;
+    // each must still get its own answer: a non-holder is refused, the holders are not.
+    let mut c = cluster().await;
+    let ids: Vec<String> = (0..24).map(|i| format!("v{i:02}")).collect();
+    let refs: Vec<&str> = ids.iter().map(String::as_str).collect();
+    c.submit("k-many", &refs).await;
+    let mut leased = Vec::new();
+    for i in 0..ids.len() {
+        leased.push(c.lease(&format!("w{i}")).await.expect("a video for each worker"));
+    }
+    let calls: Vec<_> = leased
+        .iter()
+        .enumerate()
+        .map(|(i, a)| {
+            let mut work = c.work.clone();
+            // Every third completion names the wrong worker.
+            let worker = if i % 3 == 0 {
+                "intruder".to_string()
+            } else {
+                format!("w{i}")
+            };
+            let lease = lease_of(a, &worker, a.epoch);
+            tokio::spawn(async move {
+                work.complete(pb::CompleteRequest { lease: Some(lease) })
+                    .await
+                    .map(drop)
+            })
+        })
+        .collect();
+    let mut answers = Vec::new();
+    for call in calls {
+        answers.push(call.await.unwrap());
+    }
+    for (i, (answer, a)) in answers.iter().zip(&leased).enumerate() {
+        match answer {
+            Ok(()) => assert_ne!(i % 3, 0, "{}: a non-holder completed", a.video_id),
+            Err(e) => {
+                assert_eq!(i % 3, 0, "{}: the holder was refused: {e}", a.video_id);
+                assert_eq!(e.code(), tonic::Code::FailedPrecondition);
+            }
+        }
+    }
+    let done = c.db.query("SELECT count(*) FROM videos WHERE state = 'done'");
+    let leased_still = c.db.query("SELECT count(*) FROM videos WHERE state = 'leased'");
+    assert_eq!((done.as_str(), leased_still.as_str()), ("16", "8"));
+    // The refused ones are still held by their real workers, who can finish them.
+    for (i, a) in leased.iter().enumerate().filter(|(i, _)| i % 3 == 0) {
+        c.complete(a, &format!("w{i}")).await.unwrap();
+    }
+    assert_eq!(c.db.query("SELECT count(*) FROM videos WHERE state = 'done'"), "24");
+    c.stop().await;
+}
