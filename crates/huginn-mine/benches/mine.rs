@@ -9,7 +9,7 @@
 //! mode's view pairs and frame pairs it keeps, and the recall of each against the truth.
 
 use huginn_mine::config::{PrefilterConfig, PropagationConfig, RefineConfig};
-use huginn_mine::eval::{correct_pairs, evaluate};
+use huginn_mine::eval::{correct_view_pairs, evaluate};
 use huginn_mine::{MineConfig, Mined, Miner, SearchMode};
 use huginn_store::StoredPair;
 use huginn_synth::{SceneKind, SynthConfig, Truth};
@@ -102,14 +102,7 @@ fn main() {
         let (exhaustive, exhaustive_s) = run(&video, &exhaustive_config);
         // Exhaustive mode's own mistakes (views that truly share under 10%) are no loss when
         // a prefilter skips them, so its correct pairs are counted apart.
-        let stored: Vec<StoredPair> = exhaustive.pairs.iter().map(StoredPair::from).collect();
-        let correct: BTreeSet<_> = exhaustive
-            .pairs
-            .iter()
-            .zip(correct_pairs(&truth, &stored))
-            .filter(|(_, c)| *c)
-            .map(|(p, _)| (p.frame_a, p.frame_b, p.view_a, p.view_b))
-            .collect();
+        let correct = correct_view_pairs(&truth, &exhaustive);
         println!(
             "  {}: exhaustive {} calls, {} view pairs ({} correct) on {} frame pairs, recall {:.3} ({exhaustive_s:.0} s)",
             kind.name(),

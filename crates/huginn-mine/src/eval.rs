@@ -62,17 +62,20 @@ fn both_ways(
     (forward.overlap.min(backward.overlap), forward)
 }
 
-/// Which of `pairs` are correct (their stored views truly share at least
-/// [`CORRECT_OVERLAP`] both ways), in order: what a comparison of two searches counts when
-/// one search's wrong pairs should not count for it.
-pub fn correct_pairs(truth: &Truth, pairs: &[StoredPair]) -> Vec<bool> {
+/// The view pairs of `mined` that are correct (their views, as mined, truly share at least
+/// [`CORRECT_OVERLAP`] both ways), as `(frame_a, frame_b, view_a, view_b)`: what a comparison
+/// of two searches counts when one search's wrong pairs should not count for it.
+pub fn correct_view_pairs(truth: &Truth, mined: &crate::Mined) -> BTreeSet<(u32, u32, u16, u16)> {
     let mut oracle = Oracle::new(truth);
-    pairs
+    mined
+        .pairs
         .iter()
-        .map(|p| {
-            let (a, b) = stored_views(p);
+        .filter(|row| {
+            let p = StoredPair::from(*row);
+            let (a, b) = stored_views(&p);
             both_ways(&mut oracle, truth, p.time_a_s, &a, p.time_b_s, &b).0 >= CORRECT_OVERLAP
         })
+        .map(|p| (p.frame_a, p.frame_b, p.view_a, p.view_b))
         .collect()
 }
 

@@ -1,6 +1,6 @@
 //! The pipeline on synthetic videos, measured against their truth.
 
-use huginn_mine::eval::{Report, correct_pairs, evaluate};
+use huginn_mine::eval::{Report, correct_view_pairs, evaluate};
 use huginn_mine::{MineConfig, Mined, Miner, SearchMode};
 use huginn_pair::{DepthMap, DepthModel, PairError, View};
 use huginn_store::StoredPair;
@@ -167,14 +167,7 @@ fn prefilter_against_exhaustive() {
         exhaustive.pairs.len()
     );
     // Exhaustive mode's correct pairs, counted pair by pair, agree with the evaluation's count.
-    let stored: Vec<StoredPair> = exhaustive.pairs.iter().map(StoredPair::from).collect();
-    let correct: BTreeSet<_> = exhaustive
-        .pairs
-        .iter()
-        .zip(correct_pairs(&truth, &stored))
-        .filter(|(_, c)| *c)
-        .map(|(p, _)| (p.frame_a, p.frame_b, p.view_a, p.view_b))
-        .collect();
+    let correct = correct_view_pairs(&truth, &exhaustive);
     let exhaustive_config = MineConfig {
         search: SearchMode::Exhaustive,
         ..base.clone()

@@ -245,10 +245,6 @@ impl Queue {
         })
     }
 
-    pub async fn complete(&self, lease: &LeaseRef) -> Result<Completed> {
-        Ok(self.complete_many(std::slice::from_ref(lease)).await?.remove(0))
-    }
-
     /// Completes several leases in one script, answering each in order.
     pub async fn complete_many(&self, leases: &[LeaseRef]) -> Result<Vec<Completed>> {
         let mut inv = self.invocation(&self.scripts.complete);
