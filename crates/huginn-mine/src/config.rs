@@ -52,6 +52,11 @@ pub struct PrefilterConfig {
     /// 20-s rooms and a loop against exhaustive mode's correct pairs: 0.77–0.85 kept at 5,
     /// 0.85–0.90 at 6, fewer calls; 7 starts losing frame pairs).
     pub coarse_threshold: f64,
+    /// Combinations whose coarse pose predicts at least this share of each view seen by the
+    /// other go first, before those with more matches but less predicted overlap (0: matches
+    /// alone rank). 0.3, the overlap that makes a pair worth mining in the evaluation: on nine
+    /// 7-s synthetic scenes it raised recall from 0.74 to 0.82 at the same calls.
+    pub min_predicted_overlap: f64,
     /// Most full calls one frame pair may spend out of the calls others left unused.
     pub most_calls_per_frame_pair: usize,
     /// Most unused calls carried over to later frame pairs.
@@ -65,6 +70,7 @@ impl Default for PrefilterConfig {
             coarse_size_px: 224,
             coarse_features: 500,
             coarse_threshold: 6.0,
+            min_predicted_overlap: 0.3,
             most_calls_per_frame_pair: 8,
             carry_calls: 64,
         }
@@ -206,6 +212,12 @@ impl MineConfig {
             return bad(format!(
                 "prefilter.coarse_threshold {} must be positive",
                 p.coarse_threshold
+            ));
+        }
+        if !(0.0..=1.0).contains(&p.min_predicted_overlap) {
+            return bad(format!(
+                "prefilter.min_predicted_overlap {} must be in 0..=1",
+                p.min_predicted_overlap
             ));
         }
         if !(self.camera_height_m > 0.0 && self.camera_height_m < 10.0) {

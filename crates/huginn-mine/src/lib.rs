@@ -333,7 +333,10 @@ impl Miner {
                             &self.config.yaws_deg,
                             heading,
                             &scores,
-                            self.config.prefilter.coarse_threshold,
+                            (
+                                self.config.prefilter.coarse_threshold,
+                                self.config.prefilter.min_predicted_overlap,
+                            ),
                             allowed,
                         )
                     }
@@ -430,8 +433,14 @@ impl Miner {
     }
 
     /// The coarse pass over every combination of frames t and u, in `all_combinations`
-    /// order: explained matches, 0 where the estimator found no pose. `None` without one.
-    fn coarse_scores(&mut self, frames: &mut Frames, t: usize, u: usize) -> Result<Option<Vec<f64>>, MineError> {
+    /// order: explained matches and the overlap the coarse pose predicts, both 0 where the
+    /// estimator found no pose. `None` without a coarse pass.
+    fn coarse_scores(
+        &mut self,
+        frames: &mut Frames,
+        t: usize,
+        u: usize,
+    ) -> Result<Option<Vec<search::CoarseScore>>, MineError> {
         let Some(coarse) = &mut self.coarse else {
             return Ok(None);
         };
@@ -442,7 +451,20 @@ impl Miner {
             coarse
                 .estimate_batch(&pairs)?
                 .iter()
-                .map(|e| if e.pose.is_some() { e.confidence } else { 0.0 })
+                .zip(&pairs)
+                .map(|(e, (a, b))| match e.pose {
+                    Some(pose) => search::CoarseScore {
+                        matches: e.confidence,
+                        predicted_overlap: search::predicted_overlap(
+                            &a.spec,
+                            &b.spec,
+                            &pose.rotation,
+                            pose.translation.as_ref(),
+                            &e.depth_samples,
+                        ),
+                    },
+                    None => search::CoarseScore::default(),
+                })
                 .collect(),
         ))
     }

@@ -103,8 +103,17 @@ fn mining_synthetic_scenes_meets_the_goals() {
         / rows.iter().map(|r| r.stored_pairs).sum::<usize>() as f64;
     let rotation = all(|r| r.median_rotation_error_deg);
     let direction = all(|r| r.median_direction_error_deg);
-    eprintln!("precision {precision:.3}, median rotation {rotation:.2}°, median direction {direction:.2}°");
+    // Recall over all three scenes: the share of the window's view combinations that truly
+    // share ≥ 30% both ways which the search stored, at a quarter of exhaustive mode's calls.
+    let recall = rows.iter().map(|r| r.true_pairs_found).sum::<usize>() as f64
+        / rows.iter().map(|r| r.true_pairs).sum::<usize>() as f64;
+    eprintln!(
+        "precision {precision:.3}, recall {recall:.3}, median rotation {rotation:.2}°, median direction {direction:.2}°"
+    );
     assert!(precision >= 0.95, "precision {precision:.3}");
+    // 0.75 when matches alone ranked the combinations; the predicted overlap lifted it to 0.83
+    // (exhaustive mode, four times the calls: 0.95).
+    assert!(recall >= 0.8, "recall {recall:.3}");
     assert!(rotation <= 0.5, "rotation {rotation:.2}°");
     assert!(direction <= 3.0, "direction {direction:.2}°");
 }
