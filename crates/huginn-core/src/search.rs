@@ -67,8 +67,10 @@ pub struct CoarseScore {
 /// predicts at least `min_overlap`, each group by explained matches: matches follow texture as
 /// much as overlap (a wall of pictures seen at 20% outscores a plain wall seen at 40%), while
 /// the pose says how much of each view the other sees. Calibrated on nine 7-s synthetic
-/// scenes (three seeds of each kind): recall of the pairs sharing ≥ 30% both ways 0.74 by
-/// matches alone, 0.82 with the predicted overlap first, at the same calls. Ties go to the
+/// scenes (three seeds of each kind): recall of the pairs sharing ≥ 30% both ways 0.73 by
+/// matches alone, 0.81 with the predicted overlap first, at the same calls (on three 20-s
+/// videos, whose windows hold frame pairs up to 19 m apart, unchanged at 0.76 pooled: the loop
+/// −0.03, the room and street +0.01). Ties go to the
 /// combination whose views look the more alike way by the panoramas' relative heading, then to
 /// the lower index, so the plan is deterministic.
 pub fn ranked_combinations(

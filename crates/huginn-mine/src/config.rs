@@ -55,7 +55,7 @@ pub struct PrefilterConfig {
     /// Combinations whose coarse pose predicts at least this share of each view seen by the
     /// other go first, before those with more matches but less predicted overlap (0: matches
     /// alone rank). 0.3, the overlap that makes a pair worth mining in the evaluation: on nine
-    /// 7-s synthetic scenes it raised recall from 0.74 to 0.82 at the same calls.
+    /// 7-s synthetic scenes it raised recall from 0.73 to 0.81 at the same calls.
     pub min_predicted_overlap: f64,
     /// Most full calls one frame pair may spend out of the calls others left unused.
     pub most_calls_per_frame_pair: usize,
