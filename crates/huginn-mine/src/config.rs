@@ -289,6 +289,10 @@ mod tests {
             ("windw = 5", "windw"),
             ("search = \"greedy\"", "greedy"),
             ("fov_deg = 200", "views"),
+            (
+                "[prefilter]\nmin_predicted_overlap = 1.5",
+                "prefilter.min_predicted_overlap 1.5",
+            ),
         ] {
             std::fs::write(&path, text).unwrap();
             let e = MineConfig::load(&path).unwrap_err().to_string();
