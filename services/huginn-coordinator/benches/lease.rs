@@ -127,11 +127,25 @@ fn main() -> anyhow::Result<()> {
     })?;
     anyhow::ensure!(cycles == videos, "{cycles} cycles for {videos} videos");
     let peak_mib = huginn_tests::peak_rss_mib(pid);
+    let done = db.query("SELECT count(*) FROM videos WHERE state = 'done'");
+    // Postgres backends publish their transaction counts at most once a second, and an idle
+    // one only after several: read the count once the coordinator's sessions have ended
+    // (each flushes as it exits), or it misses most of a short run's transactions.
+    drop(coordinator);
+    let mut sessions_left = String::new();
+    for _ in 0..100 {
+        sessions_left = db.query(
+            "SELECT count(*) FROM pg_stat_activity WHERE datname = current_database() AND pid <> pg_backend_pid()",
+        );
+        if sessions_left == "0" {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
     let commits: f64 = db
         .query("SELECT xact_commit FROM pg_stat_database WHERE datname = current_database()")
         .parse()
         .unwrap_or(0.0);
-    let done = db.query("SELECT count(*) FROM videos WHERE state = 'done'");
 
     // The peer: redis-benchmark calling a script of the same shape (the claim script, three
     // keys, on an empty queue) as many times, with as many clients, on the same machine.
@@ -172,8 +186,13 @@ fn main() -> anyhow::Result<()> {
         rate / rb_rate
     );
     println!(
-        "  postgres:        {:.3} transactions per cycle (batched lease and attempt records)",
-        commits / cycles as f64
+        "  postgres:        {:.3} transactions per cycle (batched lease and attempt records){}",
+        commits / cycles as f64,
+        if sessions_left == "0" {
+            ""
+        } else {
+            "; the coordinator's sessions had not all ended, so this may count too few"
+        }
     );
     println!(
         "  gRPC alone:      {ceiling:.0} no-op calls/s (health checks, same clients) = at most {:.0} cycles/s, {:.3} of redis-benchmark: the ceiling any coordinator behind two unary RPCs per cycle has on this machine",
@@ -189,7 +208,6 @@ fn main() -> anyhow::Result<()> {
         cpu[3],
         2.0 * elapsed.as_secs_f64()
     );
-    drop(coordinator);
     Ok(())
 }
 
