@@ -70,9 +70,9 @@ pub struct CoarseScore {
 /// scenes (three seeds of each kind): recall of the pairs sharing ≥ 30% both ways 0.73 by
 /// matches alone, 0.81 with the predicted overlap first, at the same calls (on three 20-s
 /// videos, whose windows hold frame pairs up to 19 m apart, unchanged at 0.76 pooled: the loop
-/// −0.03, the room and street +0.01). Ties go to the
-/// combination whose views look the more alike way by the panoramas' relative heading, then to
-/// the lower index, so the plan is deterministic.
+/// −0.03, the room and street +0.01). Ties go to the combination whose views look the more
+/// alike way by the panoramas' relative heading, then to the lower index, so the plan is
+/// deterministic.
 pub fn ranked_combinations(
     yaws_deg: &[f64],
     heading_deg: f64,
