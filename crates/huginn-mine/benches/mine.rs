@@ -8,6 +8,7 @@
 //! and prints each prefilter's share of exhaustive mode's model calls, how many of exhaustive
 //! mode's view pairs and frame pairs it keeps, and the recall of each against the truth.
 
+use huginn_core::search::Candidate;
 use huginn_mine::config::{PrefilterConfig, PropagationConfig, RefineConfig};
 use huginn_mine::eval::{correct_view_pairs, evaluate};
 use huginn_mine::{MineConfig, Mined, Miner, SearchMode};
@@ -126,13 +127,29 @@ fn main() {
         }
         let frame_index: Vec<u32> = exhaustive.frames.iter().map(|f| f.index).collect();
         let mut best_possible = 0;
-        for (t, u) in huginn_core::search::window_pairs(frame_index.len(), budget.window) {
-            let allowed = bank.open();
-            let take = per_frame_pair
-                .get(&(frame_index[t], frame_index[u]))
-                .copied()
-                .unwrap_or(0)
-                .min(allowed);
+        for u in 0..frame_index.len() {
+            // Each frame pair's kept combinations as equally sure candidates, shared as the
+            // miner shares a batch's calls.
+            let batch: Vec<Vec<Candidate>> = huginn_core::search::pairs_ending_at(u, budget.window)
+                .map(|(t, u)| {
+                    let n = per_frame_pair
+                        .get(&(frame_index[t], frame_index[u]))
+                        .copied()
+                        .unwrap_or(0);
+                    vec![
+                        Candidate {
+                            combination: (0, 0),
+                            predicted_to_overlap: true,
+                            matches: 1.0,
+                        };
+                        n
+                    ]
+                })
+                .collect();
+            let allowed = bank.open_batch(batch.len());
+            let take: usize = huginn_core::search::share_calls(&batch, allowed, bank.most_per_frame_pair())
+                .iter()
+                .sum();
             bank.spend(take);
             best_possible += take;
         }

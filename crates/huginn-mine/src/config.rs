@@ -55,11 +55,13 @@ pub struct PrefilterConfig {
     /// Combinations whose coarse pose predicts at least this share of each view seen by the
     /// other go first, before those with more matches but less predicted overlap (0: matches
     /// alone rank). 0.3, the overlap that makes a pair worth mining in the evaluation: on nine
-    /// 7-s synthetic scenes it raised recall from 0.73 to 0.81 at the same calls.
+    /// 7-s synthetic scenes it raised recall from 0.73 to 0.81 at the same calls (0.86 with
+    /// the calls shared across a new frame's frame pairs; there 0.2 gives 0.81 and 0.4 0.80).
     pub min_predicted_overlap: f64,
-    /// Most full calls one frame pair may spend out of the calls others left unused.
+    /// Most full calls one frame pair may spend when the frame pairs of a new frame share
+    /// their calls (and what earlier ones left unused).
     pub most_calls_per_frame_pair: usize,
-    /// Most unused calls carried over to later frame pairs.
+    /// Most unused calls carried over to the next new frame's frame pairs.
     pub carry_calls: usize,
 }
 

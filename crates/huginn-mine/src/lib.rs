@@ -188,7 +188,7 @@ impl Miner {
     }
 
     /// Mines one video unless `stop` is set meanwhile: then it returns [`MineError::Stopped`]
-    /// within one frame pair's search.
+    /// within one frame pair's search (or one frame pair's coarse pass).
     pub fn mine_until(
         &mut self,
         video: &Path,
@@ -246,18 +246,22 @@ impl Miner {
             });
             frames.push(u, pano)?;
             counters.frames_decoded += 1;
-            for (t, u) in search::pairs_ending_at(u, self.config.window) {
+            // The frame pairs this frame brings into the window share their calls.
+            let batch: Vec<(usize, usize)> = search::pairs_ending_at(u, self.config.window).collect();
+            summary.frame_pairs_searched += batch.len();
+            let budget = bank.as_mut().map_or((usize::MAX, usize::MAX), |bank| {
+                (bank.open_batch(batch.len()), bank.most_per_frame_pair())
+            });
+            let before = summary.window_calls;
+            let plans = self.plan_batch(&mut frames, &signatures, &batch, budget, &mut summary, &stopped)?;
+            for ((t, u), combinations) in batch.into_iter().zip(plans) {
                 stopped()?;
-                summary.frame_pairs_searched += 1;
-                let allowed = bank.as_mut().map_or(usize::MAX, search::CallBank::open);
-                let before = summary.window_calls;
-                let found =
-                    self.search_frame_pair(&mut frames, &signatures, (t, u, allowed), FoundBy::Window, &mut summary)?;
-                if let Some(bank) = &mut bank {
-                    bank.spend(summary.window_calls - before);
-                }
+                let found = self.search_frame_pair(&mut frames, (t, u), combinations, FoundBy::Window, &mut summary)?;
                 counters.pairs_kept += found.len();
                 kept.extend(found);
+            }
+            if let Some(bank) = &mut bank {
+                bank.spend(summary.window_calls - before);
             }
             counters.pairs_evaluated = summary.model_calls;
             progress(&counters);
@@ -279,13 +283,18 @@ impl Miner {
                     stopped()?;
                     tried.insert((t, u));
                     summary.frame_pairs_searched += 1;
-                    let found = self.search_frame_pair(
+                    let keep = self.config.prefilter_keep;
+                    let plan = self.plan_batch(
                         &mut frames,
                         &signatures,
-                        (t, u, self.config.prefilter_keep),
-                        FoundBy::Propagation,
+                        &[(t, u)],
+                        (keep, keep),
                         &mut summary,
+                        &stopped,
                     )?;
+                    let combinations = plan.into_iter().next().unwrap_or_default();
+                    let found =
+                        self.search_frame_pair(&mut frames, (t, u), combinations, FoundBy::Propagation, &mut summary)?;
                     if !found.is_empty() {
                         edges.insert((t, u));
                         new_edges = true;
@@ -312,42 +321,65 @@ impl Miner {
         Ok(self.rows(frame_rows, kept, summary))
     }
 
-    /// Evaluates the view combinations of frames t < u (at most `allowed` full calls with the
-    /// prefilter), refines, scales and filters.
-    fn search_frame_pair(
+    /// Which view combinations of each frame pair in `batch` get a full call: all of them in
+    /// exhaustive mode; with the prefilter, the coarse pass's best, the batch sharing `budget`
+    /// calls and each frame pair at most `most` ([`search::share_calls`]), or without a coarse
+    /// pass the `prefilter_keep` best aligned by heading per frame pair.
+    fn plan_batch(
         &mut self,
         frames: &mut Frames,
         signatures: &[Vec<f32>],
-        (t, u, allowed): (usize, usize, usize),
+        batch: &[(usize, usize)],
+        (budget, most): (usize, usize),
+        summary: &mut Summary,
+        stopped: &dyn Fn() -> Result<(), MineError>,
+    ) -> Result<Vec<Vec<(usize, usize)>>, MineError> {
+        if self.config.search == SearchMode::Exhaustive {
+            return Ok(batch
+                .iter()
+                .map(|_| search::all_combinations(self.specs.len()))
+                .collect());
+        }
+        let heading = |(t, u): (usize, usize)| search::relative_heading(&signatures[t], &signatures[u]).0;
+        if self.coarse.is_none() {
+            let keep = self.config.prefilter_keep.min(most);
+            return Ok(batch
+                .iter()
+                .map(|&pair| search::aligned_combinations(&self.config.yaws_deg, heading(pair), keep))
+                .collect());
+        }
+        let mut ranked = Vec::with_capacity(batch.len());
+        for &(t, u) in batch {
+            stopped()?;
+            let scores = self.coarse_scores(frames, t, u)?.expect("a coarse pass is configured");
+            summary.coarse_estimates += scores.len();
+            ranked.push(search::ranked_candidates(
+                &self.config.yaws_deg,
+                heading((t, u)),
+                &scores,
+                (
+                    self.config.prefilter.coarse_threshold,
+                    self.config.prefilter.min_predicted_overlap,
+                ),
+            ));
+        }
+        let taken = search::share_calls(&ranked, budget, most);
+        Ok(ranked
+            .into_iter()
+            .zip(taken)
+            .map(|(candidates, n)| candidates.into_iter().take(n).map(|c| c.combination).collect())
+            .collect())
+    }
+
+    /// Evaluates the planned view combinations of frames t < u, refines, scales and filters.
+    fn search_frame_pair(
+        &mut self,
+        frames: &mut Frames,
+        (t, u): (usize, usize),
+        combinations: Vec<(usize, usize)>,
         found_by: FoundBy,
         summary: &mut Summary,
     ) -> Result<Vec<Kept>, MineError> {
-        let combinations = match self.config.search {
-            SearchMode::Exhaustive => search::all_combinations(self.specs.len()),
-            SearchMode::Prefilter => {
-                let (heading, _) = search::relative_heading(&signatures[t], &signatures[u]);
-                match self.coarse_scores(frames, t, u)? {
-                    Some(scores) => {
-                        summary.coarse_estimates += scores.len();
-                        search::ranked_combinations(
-                            &self.config.yaws_deg,
-                            heading,
-                            &scores,
-                            (
-                                self.config.prefilter.coarse_threshold,
-                                self.config.prefilter.min_predicted_overlap,
-                            ),
-                            allowed,
-                        )
-                    }
-                    None => search::aligned_combinations(
-                        &self.config.yaws_deg,
-                        heading,
-                        self.config.prefilter_keep.min(allowed),
-                    ),
-                }
-            }
-        };
         let views = combination_views(frames, (t, u), &self.specs, &combinations)?;
         let pairs: Vec<(&View, &View)> = views.iter().map(|(a, b)| (a, b)).collect();
         let estimates = self.model.estimate_batch(&pairs)?;

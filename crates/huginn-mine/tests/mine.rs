@@ -111,9 +111,10 @@ fn mining_synthetic_scenes_meets_the_goals() {
         "precision {precision:.3}, recall {recall:.3}, median rotation {rotation:.2}°, median direction {direction:.2}°"
     );
     assert!(precision >= 0.95, "precision {precision:.3}");
-    // 0.75 when matches alone ranked the combinations; the predicted overlap lifted it to 0.83
-    // (exhaustive mode, four times the calls: 0.95).
-    assert!(recall >= 0.8, "recall {recall:.3}");
+    // 0.75 when matches alone ranked the combinations; the predicted overlap lifted it to 0.83,
+    // sharing the calls of a new frame's frame pairs to 0.86 (exhaustive mode, four times the
+    // calls: 0.95).
+    assert!(recall >= 0.84, "recall {recall:.3}");
     assert!(rotation <= 0.5, "rotation {rotation:.2}°");
     assert!(direction <= 3.0, "direction {direction:.2}°");
 }
