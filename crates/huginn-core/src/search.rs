@@ -61,33 +61,7 @@ pub struct CoarseScore {
     pub predicted_overlap: f64,
 }
 
-/// The view combinations worth a full model call, from a coarse pass that scored every
-/// combination (`coarse[k]` is the score of `all_combinations(yaws.len())[k]`): those
-/// explaining at least `threshold` matches, at most `take`. First those whose coarse pose
-/// predicts at least `min_overlap`, each group by explained matches: matches follow texture as
-/// much as overlap (a wall of pictures seen at 20% outscores a plain wall seen at 40%), while
-/// the pose says how much of each view the other sees. Calibrated on nine 7-s synthetic
-/// scenes (three seeds of each kind): recall of the pairs sharing ≥ 30% both ways 0.73 by
-/// matches alone, 0.81 with the predicted overlap first, at the same calls (on three 20-s
-/// videos, whose windows hold frame pairs up to 19 m apart, unchanged at 0.76 pooled: the loop
-/// −0.03, the room and street +0.01). Ties go to the combination whose views look the more
-/// alike way by the panoramas' relative heading, then to the lower index, so the plan is
-/// deterministic.
-pub fn ranked_combinations(
-    yaws_deg: &[f64],
-    heading_deg: f64,
-    coarse: &[CoarseScore],
-    (threshold, min_overlap): (f64, f64),
-    take: usize,
-) -> Vec<(usize, usize)> {
-    ranked_candidates(yaws_deg, heading_deg, coarse, (threshold, min_overlap))
-        .into_iter()
-        .take(take)
-        .map(|c| c.combination)
-        .collect()
-}
-
-/// A combination [`ranked_candidates`] puts forward, with what ranked it.
+/// A view combination [`ranked_candidates`] puts forward, with what ranked it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Candidate {
     pub combination: (usize, usize),
@@ -104,8 +78,19 @@ impl Candidate {
     }
 }
 
-/// Every combination [`ranked_combinations`] would return, in its order, with its rank's
-/// reasons, so that frame pairs can share a budget ([`share_calls`]).
+/// The view combinations worth a full model call, best first, from a coarse pass that scored
+/// every combination (`coarse[k]` is the score of `all_combinations(yaws.len())[k]`): those
+/// explaining at least `threshold` matches, each with its rank's reasons so that frame pairs
+/// can share a budget ([`share_calls`]). First those whose coarse pose predicts at least
+/// `min_overlap`, each group by explained matches: matches follow texture as much as overlap
+/// (a wall of pictures seen at 20% outscores a plain wall seen at 40%), while the pose says
+/// how much of each view the other sees. Calibrated on nine 7-s synthetic
+/// scenes (three seeds of each kind): recall of the pairs sharing ≥ 30% both ways 0.73 by
+/// matches alone, 0.81 with the predicted overlap first, at the same calls (on three 20-s
+/// videos, whose windows hold frame pairs up to 19 m apart, unchanged at 0.76 pooled: the loop
+/// −0.03, the room and street +0.01). Ties go to the combination whose views look the more
+/// alike way by the panoramas' relative heading, then to the lower index, so the plan is
+/// deterministic.
 pub fn ranked_candidates(
     yaws_deg: &[f64],
     heading_deg: f64,
@@ -265,11 +250,6 @@ impl CallBank {
         }
     }
 
-    /// Opens the next frame pair: how many calls it may spend.
-    pub fn open(&mut self) -> usize {
-        self.open_batch(1).min(self.most_per_frame_pair)
-    }
-
     /// Opens a batch of `frame_pairs` frame pairs that share their calls ([`share_calls`]):
     /// how many the batch may spend together (each frame pair still at most
     /// [`CallBank::most_per_frame_pair`]).
@@ -283,7 +263,7 @@ impl CallBank {
         self.most_per_frame_pair
     }
 
-    /// Closes the frame pair (or batch) that spent `calls` (at most what `open` allowed).
+    /// Closes the batch that spent `calls` (at most what `open_batch` allowed).
     pub fn spend(&mut self, calls: usize) {
         assert!(calls <= self.balance, "spent {calls} of {} calls", self.balance);
         self.balance = (self.balance - calls).min(self.carry);
@@ -429,7 +409,7 @@ mod tests {
     }
 
     #[test]
-    fn ranked_combinations_put_predicted_overlap_first_then_matches() {
+    fn ranked_candidates_put_predicted_overlap_first_then_matches() {
         let yaws = [0.0, 90.0, 180.0, 270.0];
         let score = |matches, predicted_overlap| CoarseScore {
             matches,
@@ -441,21 +421,19 @@ mod tests {
         coarse[5] = score(12.0, 0.5); // (1, 1)
         coarse[15] = score(3.0, 0.9); // (3, 3), under the threshold
         coarse[10] = score(50.0, 0.1); // (2, 2): many matches, little predicted overlap
+        let top = |gate: (f64, f64), take: usize| -> Vec<(usize, usize)> {
+            ranked_candidates(&yaws, 0.0, &coarse, gate)
+                .into_iter()
+                .take(take)
+                .map(|c| c.combination)
+                .collect()
+        };
         // (1, 1) and (0, 1) tie; at heading 0, (1, 1) looks the same way and wins.
-        assert_eq!(
-            ranked_combinations(&yaws, 0.0, &coarse, (5.0, 0.3), 8),
-            vec![(0, 0), (1, 1), (0, 1), (2, 2)]
-        );
-        assert_eq!(
-            ranked_combinations(&yaws, 0.0, &coarse, (5.0, 0.3), 2),
-            vec![(0, 0), (1, 1)]
-        );
+        assert_eq!(top((5.0, 0.3), 8), vec![(0, 0), (1, 1), (0, 1), (2, 2)]);
+        assert_eq!(top((5.0, 0.3), 2), vec![(0, 0), (1, 1)]);
         // Without the overlap gate, matches alone decide.
-        assert_eq!(
-            ranked_combinations(&yaws, 0.0, &coarse, (5.0, 0.0), 2),
-            vec![(2, 2), (0, 0)]
-        );
-        assert!(ranked_combinations(&yaws, 0.0, &coarse, (60.0, 0.3), 8).is_empty());
+        assert_eq!(top((5.0, 0.0), 2), vec![(2, 2), (0, 0)]);
+        assert!(top((60.0, 0.3), 8).is_empty());
     }
 
     #[test]
@@ -513,7 +491,7 @@ mod tests {
         // The cap per frame pair holds, and an empty budget calls nothing.
         assert_eq!(share_calls(&batch, 6, 3), vec![3, 2, 1]);
         assert_eq!(share_calls(&batch, 0, 8), vec![0, 0, 0]);
-        // One frame pair alone takes what ranked_combinations would.
+        // One frame pair alone takes the head of its own list.
         assert_eq!(share_calls(&batch[..1], 4, 8), vec![4]);
     }
 
@@ -526,23 +504,26 @@ mod tests {
         }
 
         /// The bank never lets a run spend more than its share, and a frame pair never more
-        /// than its cap.
+        /// than its cap, when batches of frame pairs share their calls.
         #[test]
         fn call_bank_spends_at_most_its_share(
             per in 1usize..8,
             most in 1usize..20,
             carry in 0usize..40,
-            wants in proptest::collection::vec(0usize..20, 0..200),
+            batches in proptest::collection::vec(proptest::collection::vec(0usize..20, 0..20), 0..60),
         ) {
             let mut bank = CallBank::new(per, most, carry);
-            let mut spent = 0;
-            for (k, want) in wants.iter().enumerate() {
-                let allowed = bank.open();
-                prop_assert!(allowed <= most.max(per));
-                let calls = (*want).min(allowed);
+            let (mut spent, mut frame_pairs) = (0, 0);
+            for wants in &batches {
+                let allowed = bank.open_batch(wants.len());
+                let batch: Vec<Vec<Candidate>> = wants.iter().map(|&n| vec![candidate(true, 1.0); n]).collect();
+                let taken = share_calls(&batch, allowed, bank.most_per_frame_pair());
+                prop_assert!(taken.iter().all(|&calls| calls <= most.max(per)));
+                let calls: usize = taken.iter().sum();
                 bank.spend(calls);
                 spent += calls;
-                prop_assert!(spent <= per * (k + 1));
+                frame_pairs += wants.len();
+                prop_assert!(spent <= per * frame_pairs);
             }
         }
 
