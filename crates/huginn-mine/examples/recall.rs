@@ -3,13 +3,93 @@
 //!
 //! ```text
 //! cargo run --release --example recall -- street:3 room:3 loop:3 street:5 room:5 loop:5 \
-//!     street:7 room:7 loop:7 [--min-predicted-overlap 0.3] [--coarse-threshold 6] [--most-calls 8]
+//!     street:7 room:7 loop:7 [--min-predicted-overlap 0.3] [--coarse-threshold 6] [--most-calls 8] [--why]
 //! ```
+//!
+//! `--why` also mines each scene in exhaustive mode and says why each true pair the prefilter
+//! missed was missed: the model misses it even when called (exhaustive mode misses it too), or
+//! the plan gave it no call (no coarse pose, too few coarse matches, ranked but not predicted
+//! to overlap, predicted but out of budget), and where the calls went instead. `--dump FILE`
+//! (implies `--why`) writes one CSV row per window combination ([`DUMP_HEADER`]), so that
+//! another ranking can be replayed against the same coarse scores and exhaustive outcomes.
 
-use huginn_mine::eval::evaluate;
-use huginn_mine::{MineConfig, Miner};
+use huginn_mine::eval::{evaluate, true_pairs};
+use huginn_mine::{MineConfig, Mined, Miner, SearchMode, Trace};
 use huginn_store::StoredPair;
 use huginn_synth::{SceneKind, SynthConfig};
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::{Arc, Mutex};
+
+/// A view combination of two sampled frames: (t, u, i, j).
+type Key = (usize, usize, usize, usize);
+
+/// What a traced run planned and called.
+#[derive(Default)]
+struct Traced {
+    /// Per combination: its coarse score, whether it was a ranked candidate, whether it got a call.
+    planned: BTreeMap<Key, (huginn_core::search::CoarseScore, bool, bool)>,
+    /// Per full call: μ and whether it passed.
+    called: BTreeMap<Key, (f64, bool)>,
+}
+
+fn traced_mine(config: &MineConfig, video: &std::path::Path) -> Result<(Mined, Traced), String> {
+    let model =
+        huginn_pair::spec::load_pair_model(&config.model, huginn_pair::onnx::Device::Cpu).map_err(|e| e.to_string())?;
+    let mut miner = Miner::with_models(config.clone(), model, None);
+    let traced = Arc::new(Mutex::new(Traced::default()));
+    let sink = traced.clone();
+    let combinations = huginn_core::search::all_combinations(config.view_specs().len());
+    miner.set_trace(Some(Box::new(move |event| {
+        let mut traced = sink.lock().unwrap();
+        match event {
+            Trace::Planned {
+                frames: (t, u),
+                scores,
+                candidates,
+                taken,
+            } => {
+                for (&(i, j), score) in combinations.iter().zip(scores) {
+                    let rank = candidates.iter().position(|c| c.combination == (i, j));
+                    traced
+                        .planned
+                        .insert((t, u, i, j), (*score, rank.is_some(), rank.is_some_and(|r| r < taken)));
+                }
+            }
+            Trace::Estimated {
+                frames: (t, u),
+                combination: (i, j),
+                mu,
+                passed,
+            } => {
+                traced.called.insert((t, u, i, j), (mu, passed));
+            }
+        }
+    })));
+    let mined = miner.mine(video, |_| {}).map_err(|e| e.to_string())?;
+    miner.set_trace(None);
+    let traced = Arc::try_unwrap(traced)
+        .map_err(|_| "the trace is still shared".to_owned())?
+        .into_inner()
+        .unwrap();
+    Ok((mined, traced))
+}
+
+/// The stored window pairs of a run as keys of sampled-frame indices and initial views.
+fn stored_keys(mined: &Mined) -> BTreeSet<Key> {
+    let index: BTreeMap<u32, usize> = mined.frames.iter().enumerate().map(|(k, f)| (f.index, k)).collect();
+    mined
+        .pairs
+        .iter()
+        .map(|p| {
+            (
+                index[&p.frame_a],
+                index[&p.frame_b],
+                p.view_a as usize,
+                p.view_b as usize,
+            )
+        })
+        .collect()
+}
 
 fn main() -> Result<(), String> {
     let mut config = MineConfig {
@@ -20,6 +100,8 @@ fn main() -> Result<(), String> {
         ..MineConfig::default()
     };
     let mut scenes = Vec::new();
+    let mut why = false;
+    let mut dump: Option<(String, std::fs::File)> = None;
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
         let mut value = |name: &str| -> Result<f64, String> {
@@ -30,6 +112,15 @@ fn main() -> Result<(), String> {
             "--min-predicted-overlap" => config.prefilter.min_predicted_overlap = value(&arg)?,
             "--coarse-threshold" => config.prefilter.coarse_threshold = value(&arg)?,
             "--most-calls" => config.prefilter.most_calls_per_frame_pair = value(&arg)? as usize,
+            "--why" => why = true,
+            "--dump" => {
+                let path = args.next().ok_or("--dump needs a file")?;
+                let mut file = std::fs::File::create(&path).map_err(|e| format!("{path}: {e}"))?;
+                use std::io::Write;
+                writeln!(file, "{DUMP_HEADER}").map_err(|e| format!("{path}: {e}"))?;
+                dump = Some((path, file));
+                why = true;
+            }
             scene => {
                 let (kind, seed) = scene.split_once(':').ok_or(format!("{scene}: expected KIND:SEED"))?;
                 let kind: SceneKind = kind.parse().map_err(|e| format!("{scene}: {e}"))?;
@@ -40,6 +131,7 @@ fn main() -> Result<(), String> {
     }
     config.validate().map_err(|e| e.to_string())?;
     let (mut found, mut truly, mut correct, mut stored, mut calls) = (0, 0, 0, 0, 0);
+    let mut causes: BTreeMap<String, usize> = BTreeMap::new();
     for (name, kind, seed) in scenes {
         let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
         let synth = SynthConfig {
@@ -51,12 +143,8 @@ fn main() -> Result<(), String> {
             ..SynthConfig::default()
         };
         let truth = huginn_synth::synthesize(&synth, dir.path(), |_, _| {}).map_err(|e| e.to_string())?;
-        let model = huginn_pair::spec::load_pair_model(&config.model, huginn_pair::onnx::Device::Cpu)
-            .map_err(|e| e.to_string())?;
-        let mut miner = Miner::with_models(config.clone(), model, None);
-        let mined = miner
-            .mine(&dir.path().join("video.mp4"), |_| {})
-            .map_err(|e| e.to_string())?;
+        let video = dir.path().join("video.mp4");
+        let (mined, traced) = traced_mine(&config, &video)?;
         let pairs: Vec<StoredPair> = mined.pairs.iter().map(StoredPair::from).collect();
         let times: Vec<f64> = mined.frames.iter().map(|f| f.time_s).collect();
         let r = evaluate(&truth, &config, &times, &pairs, Some(mined.summary.model_calls as f64));
@@ -71,6 +159,30 @@ fn main() -> Result<(), String> {
         (found, truly) = (found + r.true_pairs_found, truly + r.true_pairs);
         (correct, stored) = (correct + r.correct_pairs, stored + r.stored_pairs);
         calls += mined.summary.window_calls;
+        if why {
+            let exhaustive_config = MineConfig {
+                search: SearchMode::Exhaustive,
+                ..config.clone()
+            };
+            let (exhaustive, exhaustive_traced) = traced_mine(&exhaustive_config, &video)?;
+            let truly = true_pairs(&truth, &config, &times);
+            let reasons = explain(&config, &truly, &mined, &traced, &exhaustive, &exhaustive_traced);
+            if let Some((path, file)) = &mut dump {
+                let rows = dump_rows(&name, &truth, &config, &times, &traced, &exhaustive, &exhaustive_traced);
+                use std::io::Write;
+                file.write_all(rows.as_bytes()).map_err(|e| format!("{path}: {e}"))?;
+            }
+            for (reason, n) in &reasons {
+                println!("  {n:>4}  {reason}");
+                *causes.entry(reason.clone()).or_default() += n;
+            }
+        }
+    }
+    if why {
+        println!("pooled:");
+        for (reason, n) in &causes {
+            println!("  {n:>4}  {reason}");
+        }
     }
     println!(
         "pooled: recall {:.3} ({found} of {truly}), precision {:.3}, window calls {calls}",
@@ -78,4 +190,107 @@ fn main() -> Result<(), String> {
         correct as f64 / stored.max(1) as f64
     );
     Ok(())
+}
+
+/// Counts, by reason, the true pairs the prefilter missed, and where its window calls went.
+fn explain(
+    config: &MineConfig,
+    truly: &[Key],
+    mined: &Mined,
+    traced: &Traced,
+    exhaustive: &Mined,
+    exhaustive_traced: &Traced,
+) -> BTreeMap<String, usize> {
+    let (stored, exhaustive_stored) = (stored_keys(mined), stored_keys(exhaustive));
+    let true_set: BTreeSet<Key> = truly.iter().copied().collect();
+    let mut reasons: BTreeMap<String, usize> = BTreeMap::new();
+    let mut count = |reason: &str| *reasons.entry(reason.to_owned()).or_default() += 1;
+    for key in truly {
+        if stored.contains(key) {
+            continue;
+        }
+        if !exhaustive_stored.contains(key) {
+            match exhaustive_traced.called.get(key) {
+                Some((_, true)) => count("missed: the model passes it, the filters drop it (exhaustive too)"),
+                _ => count("missed: the model fails it when called (exhaustive too)"),
+            }
+            continue;
+        }
+        let Some(&(score, ranked, taken)) = traced.planned.get(key) else {
+            count("missed: never planned");
+            continue;
+        };
+        if taken {
+            match traced.called.get(key) {
+                Some((_, true)) => count("missed: called, passes, dropped (exhaustive keeps it)"),
+                _ => count("missed: called, fails (exhaustive keeps it)"),
+            }
+        } else if score.matches == 0.0 {
+            count("missed: no call, no coarse pose")
+        } else if !ranked {
+            count("missed: no call, under the coarse threshold")
+        } else if score.predicted_overlap < config.prefilter.min_predicted_overlap {
+            count("missed: no call, ranked, not predicted to overlap")
+        } else {
+            count("missed: no call, predicted to overlap, out of budget")
+        }
+    }
+    let window: BTreeSet<(usize, usize)> = huginn_core::search::window_pairs(mined.frames.len(), config.window)
+        .into_iter()
+        .collect();
+    for (key, &(_, passed)) in &traced.called {
+        if !window.contains(&(key.0, key.1)) {
+            continue; // propagation's calls are not the window's
+        }
+        let reason = match (true_set.contains(key), passed) {
+            (true, true) => "calls: on a true pair, passed",
+            (true, false) => "calls: on a true pair, failed",
+            (false, true) => "calls: not a true pair, passed",
+            (false, false) => "calls: not a true pair, failed",
+        };
+        count(reason);
+    }
+    reasons
+}
+
+/// The columns of `--dump`: the scene, the combination, its coarse score, the prefilter's
+/// plan, the exhaustive call's μ and outcome, whether exhaustive mode stored it, and the truth
+/// (overlap both ways, metric baseline).
+const DUMP_HEADER: &str = "scene,t,u,i,j,coarse_matches,predicted_overlap,ranked,taken,exhaustive_mu,exhaustive_passed,exhaustive_stored,true_overlap,baseline_m";
+
+fn dump_rows(
+    scene: &str,
+    truth: &huginn_synth::Truth,
+    config: &MineConfig,
+    times: &[f64],
+    traced: &Traced,
+    exhaustive: &Mined,
+    exhaustive_traced: &Traced,
+) -> String {
+    let mut oracle = huginn_synth::oracle::Oracle::new(truth);
+    let specs = config.view_specs();
+    let exhaustive_stored = stored_keys(exhaustive);
+    let mut out = String::new();
+    for (t, u) in huginn_core::search::window_pairs(times.len(), config.window) {
+        let (fa, fb) = (truth.frame_nearest(times[t]), truth.frame_nearest(times[u]));
+        for (i, j) in huginn_core::search::all_combinations(specs.len()) {
+            let key = (t, u, i, j);
+            let forward = oracle.pair(fa, &specs[i], fb, &specs[j]);
+            let backward = oracle.pair(fb, &specs[j], fa, &specs[i]);
+            let (score, ranked, taken) = traced.planned.get(&key).copied().unwrap_or_default();
+            let (mu, passed) = exhaustive_traced.called.get(&key).copied().unwrap_or_default();
+            out += &format!(
+                "{scene},{t},{u},{i},{j},{:.3},{:.3},{},{},{mu:.4},{},{},{:.3},{:.3}\n",
+                score.matches,
+                score.predicted_overlap,
+                ranked as u8,
+                taken as u8,
+                passed as u8,
+                exhaustive_stored.contains(&key) as u8,
+                forward.overlap.min(backward.overlap),
+                forward.translation_m.norm(),
+            );
+        }
+    }
+    out
 }

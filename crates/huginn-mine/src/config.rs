@@ -56,7 +56,8 @@ pub struct PrefilterConfig {
     /// other go first, before those with more matches but less predicted overlap (0: matches
     /// alone rank). 0.3, the overlap that makes a pair worth mining in the evaluation: on nine
     /// 7-s synthetic scenes it raised recall from 0.73 to 0.81 at the same calls (0.86 with
-    /// the calls shared across a new frame's frame pairs; there 0.2 gives 0.81 and 0.4 0.80).
+    /// the calls shared across a new frame's frame pairs; there 0.2 gives 0.81 and 0.4 0.80;
+    /// 0.88 with each pixel's depth in the prediction, where 0.25 gives 0.87 and 0.35 0.86).
     pub min_predicted_overlap: f64,
     /// Most full calls one frame pair may spend when the frame pairs of a new frame share
     /// their calls (and what earlier ones left unused).

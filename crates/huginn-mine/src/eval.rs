@@ -92,6 +92,24 @@ fn stored_views(p: &StoredPair) -> (ViewSpec, ViewSpec) {
     (spec(p.a.yaw_deg, p.a.pitch_deg), spec(p.b.yaw_deg, p.b.pitch_deg))
 }
 
+/// The true pairs of the window, as `(frame t, frame u, view i, view j)` with t < u indices of
+/// the sampled frames (`frame_times`) and i, j the initial views: what recall counts.
+pub fn true_pairs(truth: &Truth, config: &MineConfig, frame_times: &[f64]) -> Vec<(usize, usize, usize, usize)> {
+    let mut oracle = Oracle::new(truth);
+    let specs = config.view_specs();
+    let mut out = Vec::new();
+    for (t, u) in search::window_pairs(frame_times.len(), config.window) {
+        for (i, j) in search::all_combinations(specs.len()) {
+            let (overlap, true_pair) =
+                both_ways(&mut oracle, truth, frame_times[t], &specs[i], frame_times[u], &specs[j]);
+            if overlap >= TRUE_OVERLAP && true_pair.translation_m.norm() >= config.min_translation_m {
+                out.push((t, u, i, j));
+            }
+        }
+    }
+    out
+}
+
 /// `frame_times`: the sampled frames' times (the frames table); `model_calls`: from the
 /// stored summary, when there is one.
 pub fn evaluate(
@@ -102,7 +120,6 @@ pub fn evaluate(
     model_calls: Option<f64>,
 ) -> Report {
     let mut oracle = Oracle::new(truth);
-    let specs = config.view_specs();
     let (mut correct, mut rotation, mut direction, mut scale) = (0, Vec::new(), Vec::new(), Vec::new());
     let mut scaled = 0;
     let mut stored_keys = BTreeSet::new();
@@ -135,22 +152,14 @@ pub fn evaluate(
             }
         }
     }
-    // The true pairs of the window, with the initial views.
-    let mut true_pairs = 0;
-    let mut found = 0;
-    for (t, u) in search::window_pairs(frame_times.len(), config.window) {
-        for (i, j) in search::all_combinations(specs.len()) {
-            let (overlap, true_pair) =
-                both_ways(&mut oracle, truth, frame_times[t], &specs[i], frame_times[u], &specs[j]);
-            if overlap < TRUE_OVERLAP || true_pair.translation_m.norm() < config.min_translation_m {
-                continue;
-            }
-            true_pairs += 1;
-            if stored_keys.contains(&(frame_times[t].to_bits(), frame_times[u].to_bits(), i as u16, j as u16)) {
-                found += 1;
-            }
-        }
-    }
+    let true_keys = true_pairs(truth, config, frame_times);
+    let true_pairs = true_keys.len();
+    let found = true_keys
+        .iter()
+        .filter(|&&(t, u, i, j)| {
+            stored_keys.contains(&(frame_times[t].to_bits(), frame_times[u].to_bits(), i as u16, j as u16))
+        })
+        .count();
     let ratio = |a: usize, b: usize| if b == 0 { 0.0 } else { a as f64 / b as f64 };
     Report {
         stored_pairs: pairs.len(),

@@ -107,6 +107,30 @@ pub struct Mined {
     pub summary: Summary,
 }
 
+/// What the miner decided and measured along the way, for tools that explain a run (why a
+/// pair was missed: `examples/recall.rs --why`). Frames are indices of the sampled frames.
+#[derive(Debug, Clone, Copy)]
+pub enum Trace<'a> {
+    /// The prefilter's plan for one frame pair: every combination's coarse score (in
+    /// `search::all_combinations` order), the ranked candidates and how many got a call.
+    Planned {
+        frames: (usize, usize),
+        scores: &'a [search::CoarseScore],
+        candidates: &'a [search::Candidate],
+        taken: usize,
+    },
+    /// A full model call on a planned combination (its initial views, before refinement).
+    Estimated {
+        frames: (usize, usize),
+        combination: (usize, usize),
+        mu: f64,
+        passed: bool,
+    },
+}
+
+/// Receives [`Trace`] events; see [`Miner::set_trace`].
+pub type TraceSink = Box<dyn FnMut(Trace<'_>) + Send>;
+
 pub struct Miner {
     config: MineConfig,
     specs: Vec<ViewSpec>,
@@ -116,6 +140,7 @@ pub struct Miner {
     coarse: Option<SiftEstimator>,
     depth: Option<Box<dyn DepthModel>>,
     tau: f64,
+    trace: Option<TraceSink>,
 }
 
 /// One kept view pair while the run is in progress.
@@ -167,7 +192,13 @@ impl Miner {
             coarse,
             depth,
             tau,
+            trace: None,
         }
+    }
+
+    /// Sends every plan and full call of later runs to `sink` (`None` stops it).
+    pub fn set_trace(&mut self, sink: Option<TraceSink>) {
+        self.trace = sink;
     }
 
     pub fn config(&self) -> &MineConfig {
@@ -349,6 +380,7 @@ impl Miner {
                 .collect());
         }
         let mut ranked = Vec::with_capacity(batch.len());
+        let mut all_scores = Vec::with_capacity(batch.len());
         for &(t, u) in batch {
             stopped()?;
             let scores = self.coarse_scores(frames, t, u)?.expect("a coarse pass is configured");
@@ -362,8 +394,19 @@ impl Miner {
                     self.config.prefilter.min_predicted_overlap,
                 ),
             ));
+            all_scores.push(scores);
         }
         let taken = search::share_calls(&ranked, budget, most);
+        if let Some(trace) = &mut self.trace {
+            for (((&frames, scores), candidates), &taken) in batch.iter().zip(&all_scores).zip(&ranked).zip(&taken) {
+                trace(Trace::Planned {
+                    frames,
+                    scores,
+                    candidates,
+                    taken,
+                });
+            }
+        }
         Ok(ranked
             .into_iter()
             .zip(taken)
@@ -392,7 +435,16 @@ impl Miner {
         // seen by all of a frame pair's view pairs.
         let mut overlapping = Vec::new();
         for ((i, j), estimate) in combinations.into_iter().zip(estimates) {
-            if !self.passes(&estimate) {
+            let passed = self.passes(&estimate);
+            if let Some(trace) = &mut self.trace {
+                trace(Trace::Estimated {
+                    frames: (t, u),
+                    combination: (i, j),
+                    mu: estimate.confidence,
+                    passed,
+                });
+            }
+            if !passed {
                 continue;
             }
             summary.overlapping += 1;

@@ -1,7 +1,7 @@
 //! The pipeline on synthetic videos, measured against their truth.
 
 use huginn_mine::eval::{Report, correct_view_pairs, evaluate};
-use huginn_mine::{MineConfig, Mined, Miner, SearchMode};
+use huginn_mine::{MineConfig, Mined, Miner, SearchMode, Trace};
 use huginn_pair::{DepthMap, DepthModel, PairError, View};
 use huginn_store::StoredPair;
 use huginn_synth::{SceneKind, SynthConfig, Truth};
@@ -40,6 +40,39 @@ fn mine(dir: &Path, config: &MineConfig, depth: Option<Box<dyn DepthModel>>) -> 
     assert_eq!(last.frames_decoded, mined.frames.len());
     assert_eq!(last.pairs_kept, mined.pairs.len());
     mined
+}
+
+/// What a traced run planned (frame pair, its candidates' combinations, how many got a call)
+/// and called (frame pair, combination).
+type Plans = Vec<((usize, usize), Vec<(usize, usize)>, usize)>;
+type Calls = Vec<((usize, usize), (usize, usize))>;
+
+fn mine_traced(dir: &Path, config: &MineConfig) -> (Mined, Plans, Calls) {
+    let model = huginn_pair::spec::load_pair_model(&config.model, huginn_pair::onnx::Device::Cpu).unwrap();
+    let mut miner = Miner::with_models(config.clone(), model, None);
+    let events = std::sync::Arc::new(std::sync::Mutex::new((Plans::new(), Calls::new())));
+    let sink = events.clone();
+    miner.set_trace(Some(Box::new(move |event| {
+        let mut events = sink.lock().unwrap();
+        match event {
+            Trace::Planned {
+                frames,
+                scores,
+                candidates,
+                taken,
+            } => {
+                assert_eq!(scores.len(), 16, "every combination scored");
+                let combinations = candidates.iter().map(|c| c.combination).collect();
+                events.0.push((frames, combinations, taken));
+            }
+            Trace::Estimated {
+                frames, combination, ..
+            } => events.1.push((frames, combination)),
+        }
+    })));
+    let mined = miner.mine(&dir.join("video.mp4"), |_| {}).unwrap();
+    let (plans, calls) = events.lock().unwrap().clone();
+    (mined, plans, calls)
 }
 
 /// A depth model that reads the synthetic truth: test-only, to check the depth-model path.
@@ -112,9 +145,9 @@ fn mining_synthetic_scenes_meets_the_goals() {
     );
     assert!(precision >= 0.95, "precision {precision:.3}");
     // 0.75 when matches alone ranked the combinations; the predicted overlap lifted it to 0.83,
-    // sharing the calls of a new frame's frame pairs to 0.86 (exhaustive mode, four times the
-    // calls: 0.95).
-    assert!(recall >= 0.84, "recall {recall:.3}");
+    // sharing the calls of a new frame's frame pairs to 0.86, each pixel's own depth in the
+    // prediction to 0.90 (exhaustive mode, four times the calls: 0.95).
+    assert!(recall >= 0.87, "recall {recall:.3}");
     assert!(rotation <= 0.5, "rotation {rotation:.2}°");
     assert!(direction <= 3.0, "direction {direction:.2}°");
 }
@@ -254,8 +287,24 @@ fn propagation_on_the_loop() {
         },
         ..MineConfig::default()
     };
-    let mined = mine(dir.path(), &config, None);
+    let (mined, plans, calls) = mine_traced(dir.path(), &config);
     let r = evaluate_mined(&truth, &config, &mined);
+    // The trace shows every plan and every planned call (refinement is off: all calls), in
+    // the order they were made: each call a taken candidate of its frame pair's latest plan.
+    assert_eq!(calls.len(), mined.summary.model_calls);
+    let taken = |window: bool| -> usize {
+        let in_window = |(t, u): (usize, usize)| u - t < config.window;
+        plans.iter().filter(|p| in_window(p.0) == window).map(|p| p.2).sum()
+    };
+    assert_eq!(taken(true), mined.summary.window_calls);
+    assert_eq!(taken(false), mined.summary.propagation_calls);
+    for (frames, combination) in &calls {
+        let plan = plans.iter().rev().find(|p| p.0 == *frames).expect("a call was planned");
+        assert!(
+            plan.1[..plan.2].contains(combination),
+            "{frames:?} {combination:?} not taken"
+        );
+    }
     let window_only = mine(
         dir.path(),
         &MineConfig {
