@@ -111,7 +111,8 @@ pub struct Mined {
 /// pair was missed: `examples/recall.rs --why`). Frames are indices of the sampled frames.
 #[derive(Debug, Clone, Copy)]
 pub enum Trace<'a> {
-    /// The prefilter's plan for one frame pair: every combination's coarse score (in
+    /// The prefilter's plan for one frame pair, where it runs its coarse pass (exhaustive mode
+    /// and heading alone plan nothing to trace): every combination's coarse score (in
     /// `search::all_combinations` order), the ranked candidates and how many got a call.
     Planned {
         frames: (usize, usize),
