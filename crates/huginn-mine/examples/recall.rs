@@ -179,7 +179,7 @@ fn main() -> Result<(), String> {
         }
     }
     if why {
-        println!("pooled:");
+        println!("pooled causes:");
         for (reason, n) in &causes {
             println!("  {n:>4}  {reason}");
         }
