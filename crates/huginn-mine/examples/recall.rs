@@ -13,7 +13,7 @@
 //! (implies `--why`) writes one CSV row per window combination ([`DUMP_HEADER`]), so that
 //! another ranking can be replayed against the same coarse scores and exhaustive outcomes.
 
-use huginn_mine::eval::{evaluate, true_pairs};
+use huginn_mine::eval::{both_ways, evaluate, true_pairs};
 use huginn_mine::{MineConfig, Mined, Miner, SearchMode, Trace};
 use huginn_store::StoredPair;
 use huginn_synth::{SceneKind, SynthConfig};
@@ -272,11 +272,9 @@ fn dump_rows(
     let exhaustive_stored = stored_keys(exhaustive);
     let mut out = String::new();
     for (t, u) in huginn_core::search::window_pairs(times.len(), config.window) {
-        let (fa, fb) = (truth.frame_nearest(times[t]), truth.frame_nearest(times[u]));
         for (i, j) in huginn_core::search::all_combinations(specs.len()) {
             let key = (t, u, i, j);
-            let forward = oracle.pair(fa, &specs[i], fb, &specs[j]);
-            let backward = oracle.pair(fb, &specs[j], fa, &specs[i]);
+            let (overlap, forward) = both_ways(&mut oracle, truth, times[t], &specs[i], times[u], &specs[j]);
             let (score, ranked, taken) = traced.planned.get(&key).copied().unwrap_or_default();
             let (mu, passed) = exhaustive_traced.called.get(&key).copied().unwrap_or_default();
             out += &format!(
@@ -287,7 +285,7 @@ fn dump_rows(
                 taken as u8,
                 passed as u8,
                 exhaustive_stored.contains(&key) as u8,
-                forward.overlap.min(backward.overlap),
+                overlap,
                 forward.translation_m.norm(),
             );
         }

@@ -48,7 +48,9 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
     Some(v[v.len() / 2])
 }
 
-fn both_ways(
+/// The true overlap of view `a` at time `ta` and view `b` at `tb`, the smaller of the two ways,
+/// with the forward true pair (a's camera to b's).
+pub fn both_ways(
     oracle: &mut Oracle,
     truth: &Truth,
     ta: f64,
@@ -95,13 +97,21 @@ fn stored_views(p: &StoredPair) -> (ViewSpec, ViewSpec) {
 /// The true pairs of the window, as `(frame t, frame u, view i, view j)` with t < u indices of
 /// the sampled frames (`frame_times`) and i, j the initial views: what recall counts.
 pub fn true_pairs(truth: &Truth, config: &MineConfig, frame_times: &[f64]) -> Vec<(usize, usize, usize, usize)> {
-    let mut oracle = Oracle::new(truth);
+    true_pairs_with(&mut Oracle::new(truth), truth, config, frame_times)
+}
+
+/// [`true_pairs`] with the caller's oracle, whose cached depth maps it reuses.
+fn true_pairs_with(
+    oracle: &mut Oracle,
+    truth: &Truth,
+    config: &MineConfig,
+    frame_times: &[f64],
+) -> Vec<(usize, usize, usize, usize)> {
     let specs = config.view_specs();
     let mut out = Vec::new();
     for (t, u) in search::window_pairs(frame_times.len(), config.window) {
         for (i, j) in search::all_combinations(specs.len()) {
-            let (overlap, true_pair) =
-                both_ways(&mut oracle, truth, frame_times[t], &specs[i], frame_times[u], &specs[j]);
+            let (overlap, true_pair) = both_ways(oracle, truth, frame_times[t], &specs[i], frame_times[u], &specs[j]);
             if overlap >= TRUE_OVERLAP && true_pair.translation_m.norm() >= config.min_translation_m {
                 out.push((t, u, i, j));
             }
@@ -152,7 +162,7 @@ pub fn evaluate(
             }
         }
     }
-    let true_keys = true_pairs(truth, config, frame_times);
+    let true_keys = true_pairs_with(&mut oracle, truth, config, frame_times);
     let true_pairs = true_keys.len();
     let found = true_keys
         .iter()
