@@ -3,7 +3,8 @@
 //!
 //! ```text
 //! cargo run --release --example recall -- street:3 room:3 loop:3 street:5 room:5 loop:5 \
-//!     street:7 room:7 loop:7 [--min-predicted-overlap 0.3] [--coarse-threshold 6] [--most-calls 8] [--why]
+//!     street:7 room:7 loop:7 [--min-predicted-overlap 0.3] [--coarse-threshold 6] [--most-calls 8] [--threshold τ]
+//!     [--coarse-size 224] [--coarse-features 500] [--why]
 //! ```
 //!
 //! `--why` also mines each scene in exhaustive mode and says why each true pair the prefilter
@@ -12,6 +13,10 @@
 //! to overlap, predicted but out of budget), and where the calls went instead. `--dump FILE`
 //! (implies `--why`) writes one CSV row per window combination ([`DUMP_HEADER`]), so that
 //! another ranking can be replayed against the same coarse scores and exhaustive outcomes.
+//! `--replay FILE` does that for the prefilter's own settings: it plans each scene of a dump
+//! again with the miner's ranking and call sharing (`--min-predicted-overlap`,
+//! `--coarse-threshold`, `--most-calls`, `--keep`) and counts the true pairs whose planned
+//! call exhaustive mode's outcome says would keep them, in seconds rather than a mining run.
 
 use huginn_mine::eval::{both_ways, evaluate, true_pairs};
 use huginn_mine::{MineConfig, Mined, Miner, SearchMode, Trace};
@@ -102,6 +107,7 @@ fn main() -> Result<(), String> {
     let mut scenes = Vec::new();
     let mut why = false;
     let mut dump: Option<(String, std::fs::File)> = None;
+    let mut replay_from: Option<String> = None;
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
         let mut value = |name: &str| -> Result<f64, String> {
@@ -112,7 +118,12 @@ fn main() -> Result<(), String> {
             "--min-predicted-overlap" => config.prefilter.min_predicted_overlap = value(&arg)?,
             "--coarse-threshold" => config.prefilter.coarse_threshold = value(&arg)?,
             "--most-calls" => config.prefilter.most_calls_per_frame_pair = value(&arg)? as usize,
+            "--threshold" => config.threshold = Some(value(&arg)?),
+            "--coarse-size" => config.prefilter.coarse_size_px = value(&arg)? as u32,
+            "--coarse-features" => config.prefilter.coarse_features = value(&arg)? as i32,
+            "--keep" => config.prefilter_keep = value(&arg)? as usize,
             "--why" => why = true,
+            "--replay" => replay_from = Some(args.next().ok_or("--replay needs a file")?),
             "--dump" => {
                 let path = args.next().ok_or("--dump needs a file")?;
                 let mut file = std::fs::File::create(&path).map_err(|e| format!("{path}: {e}"))?;
@@ -130,6 +141,10 @@ fn main() -> Result<(), String> {
         }
     }
     config.validate().map_err(|e| e.to_string())?;
+    if let Some(path) = replay_from {
+        let text = std::fs::read_to_string(&path).map_err(|e| format!("{path}: {e}"))?;
+        return replay(&config, &text).map_err(|e| format!("{path}: {e}"));
+    }
     let (mut found, mut truly, mut correct, mut stored, mut calls) = (0, 0, 0, 0, 0);
     let mut causes: BTreeMap<String, usize> = BTreeMap::new();
     for (name, kind, seed) in scenes {
@@ -291,4 +306,127 @@ fn dump_rows(
         }
     }
     out
+}
+
+/// One row of a `--dump` file, as [`replay`] needs it.
+struct DumpRow {
+    key: Key,
+    score: huginn_core::search::CoarseScore,
+    /// A true pair that exhaustive mode stored: kept by the prefilter if it gets a call.
+    reachable: bool,
+    true_pair: bool,
+}
+
+/// The scenes of a dump, in the order they appear, each with its rows.
+fn parse_dump(config: &MineConfig, text: &str) -> Result<Vec<(String, Vec<DumpRow>)>, String> {
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().ok_or("empty")?.split(',').collect();
+    let column = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or(format!("no column {name} (not a --dump file?)"))
+    };
+    let names = [
+        "scene",
+        "t",
+        "u",
+        "i",
+        "j",
+        "coarse_matches",
+        "predicted_overlap",
+        "exhaustive_stored",
+        "true_overlap",
+        "baseline_m",
+    ];
+    let at: Vec<usize> = names.iter().map(|n| column(n)).collect::<Result<_, _>>()?;
+    let mut scenes: Vec<(String, Vec<DumpRow>)> = Vec::new();
+    for (n, line) in lines.enumerate() {
+        let fields: Vec<&str> = line.split(',').collect();
+        let field = |k: usize| -> Result<f64, String> {
+            let v = fields.get(at[k]).ok_or(format!("line {}: too few fields", n + 2))?;
+            v.parse().map_err(|e| format!("line {}: {}: {v}: {e}", n + 2, names[k]))
+        };
+        let key = (
+            field(1)? as usize,
+            field(2)? as usize,
+            field(3)? as usize,
+            field(4)? as usize,
+        );
+        let true_pair = field(8)? >= huginn_mine::eval::TRUE_OVERLAP && field(9)? >= config.min_translation_m;
+        let scene = fields[at[0]];
+        if scenes.last().is_none_or(|(name, _)| name != scene) {
+            scenes.push((scene.to_owned(), Vec::new()));
+        }
+        let rows = &mut scenes.last_mut().expect("just pushed").1;
+        rows.push(DumpRow {
+            key,
+            score: huginn_core::search::CoarseScore {
+                matches: field(5)?,
+                predicted_overlap: field(6)?,
+            },
+            reachable: true_pair && field(7)? == 1.0,
+            true_pair,
+        });
+    }
+    Ok(scenes)
+}
+
+/// Plans every scene of a dump again as the miner would with `config` (ranked candidates,
+/// calls shared per new frame, the call bank) and prints the recall the plan would reach.
+/// The panoramas' relative heading, which only breaks ties, is not in the dump: ties go to
+/// the lower index, so a plan can differ from the miner's in a rare tie.
+fn replay(config: &MineConfig, text: &str) -> Result<(), String> {
+    let p = &config.prefilter;
+    let combinations = huginn_core::search::all_combinations(config.view_specs().len());
+    let (mut found, mut truly, mut calls) = (0, 0, 0);
+    for (scene, rows) in parse_dump(config, text)? {
+        let by_key: BTreeMap<Key, &DumpRow> = rows.iter().map(|r| (r.key, r)).collect();
+        let frames = rows.iter().map(|r| r.key.1 + 1).max().unwrap_or(0);
+        let mut bank =
+            huginn_core::search::CallBank::new(config.prefilter_keep, p.most_calls_per_frame_pair, p.carry_calls);
+        let (mut scene_found, mut scene_calls) = (0, 0);
+        for u in 0..frames {
+            let batch: Vec<(usize, usize)> = huginn_core::search::pairs_ending_at(u, config.window).collect();
+            let budget = bank.open_batch(batch.len());
+            let mut ranked = Vec::new();
+            for &(t, u) in &batch {
+                let scores: Vec<_> = combinations
+                    .iter()
+                    .map(|&(i, j)| by_key.get(&(t, u, i, j)).map(|r| r.score).unwrap_or_default())
+                    .collect();
+                ranked.push(huginn_core::search::ranked_candidates(
+                    &config.yaws_deg,
+                    0.0,
+                    &scores,
+                    (p.coarse_threshold, p.min_predicted_overlap),
+                ));
+            }
+            let taken = huginn_core::search::share_calls(&ranked, budget, bank.most_per_frame_pair());
+            let spent: usize = taken.iter().sum();
+            bank.spend(spent);
+            scene_calls += spent;
+            for ((&(t, u), candidates), &n) in batch.iter().zip(&ranked).zip(&taken) {
+                scene_found += candidates[..n]
+                    .iter()
+                    .filter(|c| {
+                        by_key
+                            .get(&(t, u, c.combination.0, c.combination.1))
+                            .is_some_and(|r| r.reachable)
+                    })
+                    .count();
+            }
+        }
+        let scene_true = rows.iter().filter(|r| r.true_pair).count();
+        println!(
+            "{scene}: replayed recall {:.3} ({scene_found} of {scene_true}), window calls {scene_calls}",
+            scene_found as f64 / scene_true.max(1) as f64
+        );
+        (found, truly, calls) = (found + scene_found, truly + scene_true, calls + scene_calls);
+    }
+    println!(
+        "pooled: replayed recall {:.3} ({found} of {truly}), window calls {calls}",
+        found as f64 / truly.max(1) as f64
+    );
+    Ok(())
 }
