@@ -293,7 +293,7 @@ fn dump_rows(
             let (score, ranked, taken) = traced.planned.get(&key).copied().unwrap_or_default();
             let (mu, passed) = exhaustive_traced.called.get(&key).copied().unwrap_or_default();
             out += &format!(
-                "{scene},{t},{u},{i},{j},{:.3},{:.3},{},{},{mu:.4},{},{},{:.3},{:.3}\n",
+                "{scene},{t},{u},{i},{j},{},{:.6},{},{},{mu:.4},{},{},{:.6},{:.3}\n",
                 score.matches,
                 score.predicted_overlap,
                 ranked as u8,
@@ -375,7 +375,11 @@ fn parse_dump(config: &MineConfig, text: &str) -> Result<Vec<(String, Vec<DumpRo
 /// Plans every scene of a dump again as the miner would with `config` (ranked candidates,
 /// calls shared per new frame, the call bank) and prints the recall the plan would reach.
 /// The panoramas' relative heading, which only breaks ties, is not in the dump: ties go to
-/// the lower index, so a plan can differ from the miner's in a rare tie.
+/// the lower index, so a plan can differ from the miner's in a rare tie. A call counts as
+/// keeping its pair when exhaustive mode stored it, which the window's filters (the
+/// near-duplicate one) can judge otherwise with another plan: replayed figures agree with
+/// mined ones to within a pair or two per scene, and the mining run has the last word. Only the
+/// prefilter's settings change a replay; the model's and the coarse pass's need a new dump.
 fn replay(config: &MineConfig, text: &str) -> Result<(), String> {
     let p = &config.prefilter;
     let combinations = huginn_core::search::all_combinations(config.view_specs().len());
