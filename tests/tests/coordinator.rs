@@ -78,6 +78,7 @@ async fn two_coordinators_racing_lease_every_video_once() {
                 };
                 work.complete(pb::CompleteRequest {
                     lease: lease_ref(&a, &worker),
+                    next: None,
                 })
                 .await
                 .unwrap();
@@ -120,6 +121,7 @@ async fn after_flushall_reconcile_restores_every_unfinished_video() {
         let a = lease(&mut work, "done-er").await.unwrap();
         work.complete(pb::CompleteRequest {
             lease: lease_ref(&a, "done-er"),
+            next: None,
         })
         .await
         .unwrap();

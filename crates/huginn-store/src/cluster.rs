@@ -9,7 +9,7 @@
 use crate::model::NewVideo;
 use crate::{Outcome, StoreError};
 use huginn_core::lease::VideoState;
-use sqlx::{PgPool, Row};
+use sqlx::{PgConnection, PgPool, Row};
 
 /// The coordinator's view of the store (see the module docs).
 #[derive(Debug, Clone)]
@@ -214,6 +214,35 @@ impl Cluster {
         if requests.is_empty() {
             return Ok(Vec::new());
         }
+        let mut conn = self.pool.acquire().await?;
+        Self::lease_on(&mut conn, requests).await
+    }
+
+    /// Ends attempts ([`Cluster::end_attempts`]), then records leases ([`Cluster::lease`]),
+    /// in one transaction: one commit, so one WAL flush, for a worker that completes a video
+    /// and leases its next one. Both or neither apply.
+    pub async fn end_attempts_and_lease(
+        &self,
+        ends: &[AttemptEnd],
+        requests: &[(String, String)],
+    ) -> Result<(u64, Vec<Granted>), StoreError> {
+        let mut tx = self.pool.begin().await?;
+        let applied = if ends.is_empty() {
+            0
+        } else {
+            Self::end_attempts_on(&mut tx, ends).await?
+        };
+        let granted = if requests.is_empty() {
+            Vec::new()
+        } else {
+            Self::lease_on(&mut tx, requests).await?
+        };
+        tx.commit().await?;
+        Ok((applied, granted))
+    }
+
+    /// The statement of [`Cluster::lease`], on a pooled connection or in a transaction.
+    async fn lease_on(conn: &mut PgConnection, requests: &[(String, String)]) -> Result<Vec<Granted>, StoreError> {
         let ids: Vec<&str> = requests.iter().map(|(v, _)| v.as_str()).collect();
         let workers: Vec<&str> = requests.iter().map(|(_, w)| w.as_str()).collect();
         // One statement (data-modifying CTEs are atomic together): no BEGIN/COMMIT round
@@ -245,7 +274,7 @@ impl Cluster {
         )
         .bind(&ids)
         .bind(&workers)
-        .fetch_all(&self.pool)
+        .fetch_all(&mut *conn)
         .await?;
         rows.iter()
             .map(|row| {
@@ -280,6 +309,12 @@ impl Cluster {
         if ends.is_empty() {
             return Ok(0);
         }
+        let mut conn = self.pool.acquire().await?;
+        Self::end_attempts_on(&mut conn, ends).await
+    }
+
+    /// The statement of [`Cluster::end_attempts`], on a pooled connection or in a transaction.
+    async fn end_attempts_on(conn: &mut PgConnection, ends: &[AttemptEnd]) -> Result<u64, StoreError> {
         let ids: Vec<&str> = ends.iter().map(|e| e.video_id.as_str()).collect();
         let epochs: Vec<i64> = ends.iter().map(|e| e.epoch).collect();
         let outcomes: Vec<&str> = ends.iter().map(|e| e.outcome.as_str()).collect();
@@ -311,7 +346,7 @@ impl Cluster {
         .bind(&outcomes)
         .bind(&errors)
         .bind(&next)
-        .fetch_one(&self.pool)
+        .fetch_one(&mut *conn)
         .await?;
         let n: i64 = applied.try_get(0)?;
         Ok(n.max(0) as u64)

@@ -4,7 +4,10 @@
 //! number of bare EVALSHA calls by `redis-benchmark` in the same run, their ratio, Postgres
 //! transactions per cycle and the coordinator's peak memory.
 //!
-//! `cargo bench -p huginn-coordinator --bench lease [-- VIDEOS WORKERS]`
+//! `cargo bench -p huginn-coordinator --bench lease [-- VIDEOS WORKERS] [--two-calls]`
+//!
+//! Each simulated worker completes a video and leases its next in one call
+//! (`CompleteRequest.next`), as the worker does; `--two-calls` makes them separate calls.
 
 use huginn_proto::v1 as pb;
 use huginn_tests::{PostgresDatabase, RedisServer, cpu_seconds, cpu_seconds_of, start};
@@ -18,6 +21,8 @@ fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
     let videos: usize = args.first().and_then(|a| a.parse().ok()).unwrap_or(10_000);
     let workers: usize = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(64);
+    // `--two-calls`: Lease and Complete as separate calls, as before Complete could lease the next.
+    let two_calls = std::env::args().any(|a| a == "--two-calls");
     let redis = RedisServer::start();
     let db = PostgresDatabase::create("bench");
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_huginn-coordinator"));
@@ -42,7 +47,7 @@ fn main() -> anyhow::Result<()> {
 
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     let redis_pid = redis.pid().unwrap_or(0);
-    let (elapsed, cycles, cpu, ceiling) = runtime.block_on(async {
+    let (elapsed, cycles, cpu, ceiling, calls_made) = runtime.block_on(async {
         let channel = Channel::from_shared(url.clone())?.connect().await?;
         let specs: Vec<pb::VideoSpec> = (0..videos)
             .map(|i| pb::VideoSpec {
@@ -70,24 +75,31 @@ fn main() -> anyhow::Result<()> {
             let mut work = WorkClient::new(channels[w % channels.len()].clone());
             tasks.push(tokio::spawn(async move {
                 let worker = format!("sim-{w}");
+                let next = pb::LeaseRequest {
+                    worker_id: worker.clone(),
+                    wait_ms: 0,
+                };
                 let mut done = 0usize;
-                loop {
-                    let lease = work
-                        .lease(pb::LeaseRequest {
-                            worker_id: worker.clone(),
-                            wait_ms: 0,
+                let mut assignment = work.lease(next.clone()).await?.into_inner().assignment;
+                while let Some(a) = assignment {
+                    let lease = Some(pb::LeaseRef {
+                        video_id: a.video_id,
+                        epoch: a.epoch,
+                        worker_id: worker.clone(),
+                    });
+                    assignment = if two_calls {
+                        work.complete(pb::CompleteRequest { lease, next: None }).await?;
+                        work.lease(next.clone()).await?.into_inner().assignment
+                    } else {
+                        // The worker's own loop: complete and lease the next in one call.
+                        work.complete(pb::CompleteRequest {
+                            lease,
+                            next: Some(next.clone()),
                         })
                         .await?
-                        .into_inner();
-                    let Some(a) = lease.assignment else { break };
-                    work.complete(pb::CompleteRequest {
-                        lease: Some(pb::LeaseRef {
-                            video_id: a.video_id,
-                            epoch: a.epoch,
-                            worker_id: worker.clone(),
-                        }),
-                    })
-                    .await?;
+                        .into_inner()
+                        .next
+                    };
                     done += 1;
                 }
                 anyhow::Ok(done)
@@ -102,8 +114,13 @@ fn main() -> anyhow::Result<()> {
         let elapsed = started.elapsed();
 
         // The ceiling gRPC alone sets on this machine: the same clients making as many calls
-        // (two per cycle) to the coordinator's health check, which does no I/O at all.
-        let calls = 2 * cycles;
+        // (one or two per cycle, and each worker's first lease) to the coordinator's health
+        // check, which does no I/O at all.
+        let calls = if two_calls {
+            2 * cycles + workers
+        } else {
+            cycles + workers
+        };
         let next = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
         let started = Instant::now();
         let mut tasks = Vec::new();
@@ -123,7 +140,7 @@ fn main() -> anyhow::Result<()> {
             t.await??;
         }
         let ceiling = calls as f64 / started.elapsed().as_secs_f64();
-        anyhow::Ok((elapsed, cycles, used, ceiling))
+        anyhow::Ok((elapsed, cycles, used, ceiling, calls))
     })?;
     anyhow::ensure!(cycles == videos, "{cycles} cycles for {videos} videos");
     let peak_mib = huginn_tests::peak_rss_mib(pid);
@@ -175,7 +192,14 @@ fn main() -> anyhow::Result<()> {
         .unwrap_or(cycles as f64 / rb_seconds);
 
     let rate = cycles as f64 / elapsed.as_secs_f64();
-    println!("lease-and-complete over gRPC: {videos} videos, {workers} simulated workers, 1 coordinator process");
+    let per_cycle = if two_calls {
+        "Lease, then Complete"
+    } else {
+        "Complete with the next lease"
+    };
+    println!(
+        "lease-and-complete over gRPC: {videos} videos, {workers} simulated workers, 1 coordinator process, {per_cycle} per cycle"
+    );
     println!(
         "  huginn:          {cycles} cycles in {:.2} s = {rate:.0} cycles/s ({done} videos done)",
         elapsed.as_secs_f64()
@@ -195,9 +219,10 @@ fn main() -> anyhow::Result<()> {
         }
     );
     println!(
-        "  gRPC alone:      {ceiling:.0} no-op calls/s (health checks, same clients) = at most {:.0} cycles/s, {:.3} of redis-benchmark: the ceiling any coordinator behind two unary RPCs per cycle has on this machine",
-        ceiling / 2.0,
-        ceiling / 2.0 / rb_rate
+        "  gRPC alone:      {ceiling:.0} no-op calls/s (health checks, same clients) = at most {:.0} cycles/s, {:.3} of redis-benchmark: the ceiling any coordinator behind {} unary RPC(s) per cycle has on this machine",
+        ceiling * cycles as f64 / calls_made as f64,
+        ceiling * cycles as f64 / calls_made as f64 / rb_rate,
+        if two_calls { 2 } else { 1 }
     );
     println!("  coordinator peak memory (VmHWM): {peak_mib:.1} MiB");
     println!(

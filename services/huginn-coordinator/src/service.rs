@@ -37,6 +37,8 @@ struct Inner {
     leaser: Batcher<String, Result<Option<Granted>, Status>>,
     ender: Batcher<AttemptEnd, Result<(), Status>>,
     completer: Batcher<LeaseRef, Result<(), Status>>,
+    /// Completes that also lease the worker's next video (`CompleteRequest.next`).
+    cycler: Batcher<(LeaseRef, String), Result<Option<Granted>, Status>>,
 }
 
 /// The coordinator's state, shared by both services. Cheap to clone.
@@ -120,6 +122,16 @@ impl Coordinator {
                 async move { complete_batch(&cluster, &queue, leases).await }
             })
         };
+        // A completion and the next lease of the same worker: one Redis script each and one
+        // Postgres transaction for every such request that waited, so a worker going straight
+        // on waits for one commit per video rather than two.
+        let cycler = {
+            let (cluster, queue) = (cluster.clone(), queue.clone());
+            Batcher::spawn(1, 512, move |items: Vec<(LeaseRef, String)>| {
+                let (cluster, queue) = (cluster.clone(), queue.clone());
+                async move { complete_and_lease_batch(&cluster, &queue, lease_ms, items).await }
+            })
+        };
         Ok(Self {
             inner: Arc::new(Inner {
                 cluster,
@@ -129,8 +141,54 @@ impl Coordinator {
                 leaser,
                 ender,
                 completer,
+                cycler,
             }),
         })
+    }
+
+    /// Leases a video for `worker`, waiting up to `wait_ms` for one to be ready; `first` is
+    /// the answer of a lease already tried (by a Complete that asked for the next video).
+    async fn lease_waiting(
+        &self,
+        worker: &str,
+        wait_ms: u32,
+        mut first: Option<Option<Granted>>,
+    ) -> Result<Option<pb::Assignment>, Status> {
+        let deadline = Instant::now() + Duration::from_millis(u64::from(wait_ms));
+        loop {
+            let granted = match first.take() {
+                Some(granted) => granted,
+                None => self
+                    .inner
+                    .leaser
+                    .call(worker.to_owned())
+                    .await
+                    .unwrap_or_else(|| Err(Status::unavailable("the coordinator is stopping")))?,
+            };
+            if let Some(g) = granted {
+                tracing::debug!(video_id = %g.video.id, epoch = g.epoch, job_id = g.job_id, attempt = g.attempts, "leased");
+                return Ok(Some(self.assignment(&g)));
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(None);
+            }
+            tokio::time::sleep((deadline - now).min(Duration::from_millis(200))).await;
+        }
+    }
+
+    fn assignment(&self, g: &Granted) -> pb::Assignment {
+        pb::Assignment {
+            video_id: g.video.id.clone(),
+            job_id: g.job_id,
+            source_uri: g.video.source_uri.clone(),
+            epoch: g.epoch,
+            attempt: g.attempts,
+            lease_ms: self.inner.settings.lease.as_millis() as i64,
+            parameters_json: g.parameters_json.clone(),
+            video: Some(validate::spec_of(&g.video)),
+            parameter_set_id: g.parameter_set_id,
+        }
     }
 
     pub fn queue(&self) -> &Queue {
@@ -288,41 +346,59 @@ async fn lease_batch(
             return (0..n).map(|_| Err(status.clone())).collect();
         }
     };
-    let requests: Vec<(String, String)> = claimed.iter().map(|c| (c.video_id.clone(), c.worker.clone())).collect();
-    let granted = match cluster.lease(&requests).await {
-        Ok(g) => g,
+    let mut answers: Vec<Result<Option<Granted>, Status>> = match cluster.lease(&claim_requests(&claimed)).await {
+        Ok(granted) => settle_claims(queue, &claimed, granted)
+            .await
+            .into_iter()
+            .map(Ok)
+            .collect(),
         Err(e) => {
-            // Nothing was recorded: give the claims back uncounted.
-            for c in &claimed {
-                if let Err(e) = queue.unclaim(c, true).await {
-                    tracing::warn!(video_id = %c.video_id, "cannot undo a claim ({e}); it will expire");
-                }
-            }
+            undo_claims(queue, &claimed).await;
             let status = store_status(e);
             return (0..n).map(|_| Err(status.clone())).collect();
         }
     };
+    answers.resize_with(n, || Ok(None));
+    answers
+}
+
+/// What the store is asked to record of Redis's claims: (video, worker).
+fn claim_requests(claimed: &[Claimed]) -> Vec<(String, String)> {
+    claimed.iter().map(|c| (c.video_id.clone(), c.worker.clone())).collect()
+}
+
+/// Nothing of these claims was recorded: give them back uncounted.
+async fn undo_claims(queue: &Queue, claimed: &[Claimed]) {
+    for c in claimed {
+        if let Err(e) = queue.unclaim(c, true).await {
+            tracing::warn!(video_id = %c.video_id, "cannot undo a claim ({e}); it will expire");
+        }
+    }
+}
+
+/// The lease each claim became, in the claims' order, from what the store recorded
+/// (`granted`): Redis takes Postgres's epoch where they differ, and a claim the store refused
+/// (the video is finished, cancelled or unknown there: Redis was stale) is dropped.
+async fn settle_claims(queue: &Queue, claimed: &[Claimed], granted: Vec<Granted>) -> Vec<Option<Granted>> {
     let mut by_id: std::collections::HashMap<String, Granted> =
         granted.into_iter().map(|g| (g.video.id.clone(), g)).collect();
-    let mut answers: Vec<Result<Option<Granted>, Status>> = Vec::with_capacity(n);
-    for c in &claimed {
+    let mut answers = Vec::with_capacity(claimed.len());
+    for c in claimed {
         match by_id.remove(&c.video_id) {
             Some(g) => {
                 if g.epoch != c.epoch {
                     fix_epoch(queue, c, g.epoch).await;
                 }
                 metrics::counter!("huginn_leases_granted_total").increment(1);
-                answers.push(Ok(Some(g)));
+                answers.push(Some(g));
             }
             None => {
-                // Finished, cancelled or unknown in Postgres: Redis was stale.
                 tracing::debug!(video_id = %c.video_id, "dropping a queue entry the store has finished");
                 let _ = queue.unclaim(c, false).await;
-                answers.push(Ok(None));
+                answers.push(None);
             }
         }
     }
-    answers.resize_with(n, || Ok(None));
     answers
 }
 
@@ -336,18 +412,7 @@ async fn complete_batch(cluster: &Cluster, queue: &Queue, leases: Vec<LeaseRef>)
             return leases.iter().map(|_| Err(status.clone())).collect();
         }
     };
-    let ends: Vec<AttemptEnd> = leases
-        .iter()
-        .zip(&completed)
-        .filter(|(_, c)| matches!(c, Completed::Ok))
-        .map(|(lease, _)| AttemptEnd {
-            video_id: lease.video_id.clone(),
-            epoch: lease.epoch,
-            outcome: Outcome::Completed,
-            error: None,
-            next: VideoState::Done,
-        })
-        .collect();
+    let ends = completed_ends(&leases, &completed);
     let recorded = if ends.is_empty() {
         Ok(())
     } else {
@@ -356,15 +421,94 @@ async fn complete_batch(cluster: &Cluster, queue: &Queue, leases: Vec<LeaseRef>)
     leases
         .iter()
         .zip(completed)
-        .map(|(lease, c)| match c {
-            Completed::Ok => recorded.clone(),
-            Completed::Cancelled => Err(Status::failed_precondition(format!(
-                "video {}: its job was cancelled",
-                lease.video_id
-            ))),
-            Completed::Lost => Err(lost(lease)),
+        .map(|(lease, c)| completion_answer(lease, c, &recorded))
+        .collect()
+}
+
+/// One batch of Completes that lease the worker's next video too: end the leases in Redis,
+/// claim a video for each worker whose completion held, and record both in one Postgres
+/// transaction. A completion that fails leases nothing; a claim Redis cannot make leaves the
+/// completion standing with no next video (the worker leases as usual).
+async fn complete_and_lease_batch(
+    cluster: &Cluster,
+    queue: &Queue,
+    lease_ms: i64,
+    items: Vec<(LeaseRef, String)>,
+) -> Vec<Result<Option<Granted>, Status>> {
+    let leases: Vec<LeaseRef> = items.iter().map(|(lease, _)| lease.clone()).collect();
+    let completed = match queue.complete_many(&leases).await {
+        Ok(c) => c,
+        Err(e) => {
+            let status = redis_status(e);
+            return leases.iter().map(|_| Err(status.clone())).collect();
+        }
+    };
+    let next_workers: Vec<String> = items
+        .iter()
+        .zip(&completed)
+        .filter(|(_, c)| matches!(c, Completed::Ok))
+        .map(|((_, worker), _)| worker.clone())
+        .collect();
+    let claimed = if next_workers.is_empty() {
+        Vec::new()
+    } else {
+        queue.claim(&next_workers, lease_ms).await.unwrap_or_else(|e| {
+            tracing::warn!("cannot claim next videos for completing workers: {e}");
+            Vec::new()
+        })
+    };
+    let ends = completed_ends(&leases, &completed);
+    match cluster.end_attempts_and_lease(&ends, &claim_requests(&claimed)).await {
+        Ok((_, granted)) => {
+            let mut grants = settle_claims(queue, &claimed, granted).await.into_iter();
+            leases
+                .iter()
+                .zip(completed)
+                .map(|(lease, c)| match c {
+                    Completed::Ok => Ok(grants.next().flatten()),
+                    other => completion_answer(lease, other, &Ok(())).map(|_| None),
+                })
+                .collect()
+        }
+        Err(e) => {
+            undo_claims(queue, &claimed).await;
+            let recorded = Err(store_status(e));
+            leases
+                .iter()
+                .zip(completed)
+                .map(|(lease, c)| completion_answer(lease, c, &recorded).map(|_| None))
+                .collect()
+        }
+    }
+}
+
+/// The attempt ends to record for the completions Redis accepted.
+fn completed_ends(leases: &[LeaseRef], completed: &[Completed]) -> Vec<AttemptEnd> {
+    leases
+        .iter()
+        .zip(completed)
+        .filter(|(_, c)| matches!(c, Completed::Ok))
+        .map(|(lease, _)| AttemptEnd {
+            video_id: lease.video_id.clone(),
+            epoch: lease.epoch,
+            outcome: Outcome::Completed,
+            error: None,
+            next: VideoState::Done,
         })
         .collect()
+}
+
+/// What one Complete answers: Redis's verdict, and for an accepted one whether Postgres
+/// recorded it.
+fn completion_answer(lease: &LeaseRef, completed: Completed, recorded: &Result<(), Status>) -> Result<(), Status> {
+    match completed {
+        Completed::Ok => recorded.clone(),
+        Completed::Cancelled => Err(Status::failed_precondition(format!(
+            "video {}: its job was cancelled",
+            lease.video_id
+        ))),
+        Completed::Lost => Err(lost(lease)),
+    }
 }
 
 async fn fix_epoch(queue: &Queue, claimed: &Claimed, epoch: i64) {
@@ -373,6 +517,17 @@ async fn fix_epoch(queue: &Queue, claimed: &Claimed, epoch: i64) {
         Ok(false) => tracing::warn!(video_id = %claimed.video_id, "lease vanished before its epoch was bound"),
         Err(e) => tracing::warn!(video_id = %claimed.video_id, "cannot bind the lease epoch: {e}"),
     }
+}
+
+fn check_lease_request(r: &pb::LeaseRequest) -> Result<(), Status> {
+    validate::worker_id(&r.worker_id).map_err(Status::invalid_argument)?;
+    if r.wait_ms > 30_000 {
+        return Err(Status::invalid_argument(format!(
+            "wait_ms {} is above 30000",
+            r.wait_ms
+        )));
+    }
+    Ok(())
 }
 
 fn lease_ref(lease: Option<pb::LeaseRef>) -> Result<LeaseRef, Status> {
@@ -646,47 +801,15 @@ impl pb::work_server::Work for Coordinator {
     async fn lease(&self, request: Request<pb::LeaseRequest>) -> Result<Response<pb::LeaseResponse>, Status> {
         observed("Lease", async {
             let r = request.into_inner();
-            validate::worker_id(&r.worker_id).map_err(Status::invalid_argument)?;
-            if r.wait_ms > 30_000 {
-                return Err(Status::invalid_argument(format!(
-                    "wait_ms {} is above 30000",
-                    r.wait_ms
-                )));
-            }
+            check_lease_request(&r)?;
             tracing::Span::current().record("worker", r.worker_id.as_str());
-            let deadline = Instant::now() + Duration::from_millis(u64::from(r.wait_ms));
-            loop {
-                let granted = self
-                    .inner
-                    .leaser
-                    .call(r.worker_id.clone())
-                    .await
-                    .unwrap_or_else(|| Err(Status::unavailable("the coordinator is stopping")))?;
-                if let Some(g) = granted {
-                    let span = tracing::Span::current();
-                    span.record("video_id", g.video.id.as_str());
-                    span.record("epoch", g.epoch);
-                    tracing::debug!(job_id = g.job_id, attempt = g.attempts, "leased");
-                    return Ok(Response::new(pb::LeaseResponse {
-                        assignment: Some(pb::Assignment {
-                            video_id: g.video.id.clone(),
-                            job_id: g.job_id,
-                            source_uri: g.video.source_uri.clone(),
-                            epoch: g.epoch,
-                            attempt: g.attempts,
-                            lease_ms: self.inner.settings.lease.as_millis() as i64,
-                            parameters_json: g.parameters_json.clone(),
-                            video: Some(validate::spec_of(&g.video)),
-                            parameter_set_id: g.parameter_set_id,
-                        }),
-                    }));
-                }
-                let now = Instant::now();
-                if now >= deadline {
-                    return Ok(Response::new(pb::LeaseResponse { assignment: None }));
-                }
-                tokio::time::sleep((deadline - now).min(Duration::from_millis(200))).await;
+            let assignment = self.lease_waiting(&r.worker_id, r.wait_ms, None).await?;
+            if let Some(a) = &assignment {
+                let span = tracing::Span::current();
+                span.record("video_id", a.video_id.as_str());
+                span.record("epoch", a.epoch);
             }
+            Ok(Response::new(pb::LeaseResponse { assignment }))
         })
         .await
     }
@@ -726,16 +849,28 @@ impl pb::work_server::Work for Coordinator {
     #[tracing::instrument(skip_all, fields(video_id, epoch))]
     async fn complete(&self, request: Request<pb::CompleteRequest>) -> Result<Response<pb::CompleteResponse>, Status> {
         observed("Complete", async {
-            let lease = lease_ref(request.into_inner().lease)?;
+            let r = request.into_inner();
+            let lease = lease_ref(r.lease)?;
+            if let Some(next) = &r.next {
+                check_lease_request(next)?;
+            }
             let span = tracing::Span::current();
             span.record("video_id", lease.video_id.as_str());
             span.record("epoch", lease.epoch);
-            self.inner
-                .completer
-                .call(lease)
+            let stopping = || Status::unavailable("the coordinator is stopping");
+            let Some(next) = r.next else {
+                self.inner.completer.call(lease).await.ok_or_else(stopping)??;
+                return Ok(Response::new(pb::CompleteResponse { next: None }));
+            };
+            let worker = next.worker_id.clone();
+            let granted = self
+                .inner
+                .cycler
+                .call((lease, worker.clone()))
                 .await
-                .unwrap_or_else(|| Err(Status::unavailable("the coordinator is stopping")))?;
-            Ok(Response::new(pb::CompleteResponse {}))
+                .ok_or_else(stopping)??;
+            let next = self.lease_waiting(&worker, next.wait_ms, Some(granted)).await?;
+            Ok(Response::new(pb::CompleteResponse { next }))
         })
         .await
     }

@@ -111,9 +111,28 @@ impl Cluster {
         self.work
             .complete(pb::CompleteRequest {
                 lease: Some(lease_of(a, worker, a.epoch)),
+                next: None,
             })
             .await
             .map(drop)
+    }
+
+    /// Completes `a` and asks for the worker's next video in the same call.
+    async fn complete_and_lease(
+        &mut self,
+        a: &pb::Assignment,
+        worker: &str,
+    ) -> Result<Option<pb::Assignment>, tonic::Status> {
+        self.work
+            .complete(pb::CompleteRequest {
+                lease: Some(lease_of(a, worker, a.epoch)),
+                next: Some(pb::LeaseRequest {
+                    worker_id: worker.into(),
+                    wait_ms: 0,
+                }),
+            })
+            .await
+            .map(|r| r.into_inner().next)
     }
 
     async fn fail(&mut self, a: &pb::Assignment, worker: &str, retryable: bool, error: &str) -> pb::FailResponse {
@@ -266,6 +285,78 @@ async fn completion_after_expiry_is_refused_even_before_the_reaper_runs() {
     );
     assert_eq!(c.renew(&a, "w1", a.epoch).await, pb::RenewStatus::Lost);
     assert_eq!(c.db.query("SELECT state FROM videos WHERE id = 'v1'"), "leased");
+    c.stop().await;
+}
+
+#[tokio::test]
+async fn a_completion_can_lease_the_next_video_in_the_same_call() {
+    let mut c = cluster().await;
+    c.submit("k", &["v1", "v2", "v3"]).await;
+    let mut a = c.lease("w1").await.unwrap();
+    let mut seen = vec![a.video_id.clone()];
+    while let Some(next) = c.complete_and_lease(&a, "w1").await.unwrap() {
+        // The completed video is recorded before the next lease is answered.
+        let state =
+            c.db.query(&format!("SELECT state FROM videos WHERE id = '{}'", a.video_id));
+        assert_eq!(state, "done", "{}", a.video_id);
+        assert!(next.epoch >= 1 && !seen.contains(&next.video_id), "{next:?}");
+        assert_eq!(
+            c.db.query(&format!(
+                "SELECT worker || ' ' || outcome FROM attempts WHERE video_id = '{}' AND epoch = {}",
+                next.video_id, next.epoch
+            )),
+            "w1 running"
+        );
+        seen.push(next.video_id.clone());
+        a = next;
+    }
+    seen.sort();
+    assert_eq!(seen, ["v1", "v2", "v3"]);
+    assert_eq!(c.db.query("SELECT count(*) FROM videos WHERE state = 'done'"), "3");
+    c.stop().await;
+}
+
+#[tokio::test]
+async fn a_completion_that_is_refused_leases_nothing() {
+    let mut c = cluster().await;
+    c.submit("k", &["v1", "v2"]).await;
+    let a = c.lease("w1").await.unwrap();
+    // Not the holder: refused, and v2 stays queued for whoever asks.
+    assert_eq!(
+        c.complete_and_lease(&a, "intruder").await.unwrap_err().code(),
+        tonic::Code::FailedPrecondition
+    );
+    assert_eq!(c.db.query("SELECT count(*) FROM attempts"), "1");
+    let b = c.lease("w2").await.unwrap();
+    assert_ne!(b.video_id, a.video_id);
+    // After expiry the holder's own completion is refused too, and leases nothing.
+    c.advance(Duration::from_secs(31));
+    assert_eq!(
+        c.complete_and_lease(&a, "w1").await.unwrap_err().code(),
+        tonic::Code::FailedPrecondition
+    );
+    assert_eq!(
+        c.db.query(&format!("SELECT state FROM videos WHERE id = '{}'", a.video_id)),
+        "leased"
+    );
+    // A next lease that asks too much is refused before anything is completed.
+    let refused = c
+        .work
+        .complete(pb::CompleteRequest {
+            lease: Some(lease_of(&b, "w2", b.epoch)),
+            next: Some(pb::LeaseRequest {
+                worker_id: "w2".into(),
+                wait_ms: 40_000,
+            }),
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(refused.code(), tonic::Code::InvalidArgument);
+    assert!(refused.message().contains("wait_ms"), "{}", refused.message());
+    assert_eq!(
+        c.db.query(&format!("SELECT state FROM videos WHERE id = '{}'", b.video_id)),
+        "leased"
+    );
     c.stop().await;
 }
 
@@ -601,9 +692,12 @@ async fn concurrent_completions_are_answered_each_by_its_own_lease() {
             };
             let lease = lease_of(a, &worker, a.epoch);
             tokio::spawn(async move {
-                work.complete(pb::CompleteRequest { lease: Some(lease) })
-                    .await
-                    .map(drop)
+                work.complete(pb::CompleteRequest {
+                    lease: Some(lease),
+                    next: None,
+                })
+                .await
+                .map(drop)
             })
         })
         .collect();

@@ -239,31 +239,55 @@ pub async fn run(config: Config, shutdown: impl Future<Output = ()>) -> anyhow::
     Ok(())
 }
 
-/// One slot: lease, mine, report, until draining.
+/// One slot: lease, mine, report, until draining. A completed video's Complete also leases
+/// the slot's next one (`CompleteRequest.next`), so a busy slot makes one call per video.
 async fn slot_loop(shared: Arc<Shared>, slot: usize) {
     let mut miner: Option<(MineConfig, Miner)> = None;
+    let mut next: Option<pb::Assignment> = None;
     let mut backoff = Duration::from_millis(200);
     while !shared.draining.load(Ordering::SeqCst) {
-        let request = pb::LeaseRequest {
-            worker_id: shared.worker_id.clone(),
-            wait_ms: 2000,
-        };
-        let assignment = match shared.work.clone().lease(request).await {
-            Ok(r) => {
-                backoff = Duration::from_millis(200);
-                r.into_inner().assignment
-            }
-            Err(e) => {
-                tracing::warn!(slot, "lease: {} ({:?}); retrying in {backoff:?}", e.message(), e.code());
-                tokio::time::sleep(backoff).await;
-                backoff = (backoff * 2).min(Duration::from_secs(10));
-                continue;
-            }
+        let assignment = match next.take() {
+            Some(a) => Some(a),
+            None => match shared.work.clone().lease(next_lease(&shared)).await {
+                Ok(r) => {
+                    backoff = Duration::from_millis(200);
+                    r.into_inner().assignment
+                }
+                Err(e) => {
+                    tracing::warn!(slot, "lease: {} ({:?}); retrying in {backoff:?}", e.message(), e.code());
+                    tokio::time::sleep(backoff).await;
+                    backoff = (backoff * 2).min(Duration::from_secs(10));
+                    continue;
+                }
+            },
         };
         let Some(a) = assignment else { continue };
         // Every log line of the attempt carries its video, epoch and job.
         let span = tracing::info_span!("video", video_id = %a.video_id, epoch = a.epoch, job_id = a.job_id);
-        miner = tracing::Instrument::instrument(process(&shared, a, miner), span).await;
+        (miner, next) = tracing::Instrument::instrument(process(&shared, a, miner), span).await;
+    }
+    // Leased by the last Complete as the drain began: hand it back untouched.
+    if let Some(a) = next {
+        let lease = pb::LeaseRef {
+            video_id: a.video_id.clone(),
+            epoch: a.epoch,
+            worker_id: shared.worker_id.clone(),
+        };
+        if let Err(e) = shared
+            .work
+            .clone()
+            .release(pb::ReleaseRequest { lease: Some(lease) })
+            .await
+        {
+            tracing::warn!(video_id = %a.video_id, "release: {}", e.message());
+        }
+    }
+}
+
+fn next_lease(shared: &Shared) -> pb::LeaseRequest {
+    pb::LeaseRequest {
+        worker_id: shared.worker_id.clone(),
+        wait_ms: 2000,
     }
 }
 
@@ -280,11 +304,13 @@ enum Ending {
     Released,
 }
 
+/// Mines one assignment and reports how it ended; returns the miner for reuse and, when the
+/// Complete leased one, the slot's next assignment.
 async fn process(
     shared: &Arc<Shared>,
     a: pb::Assignment,
     miner: Option<(MineConfig, Miner)>,
-) -> Option<(MineConfig, Miner)> {
+) -> (Option<(MineConfig, Miner)>, Option<pb::Assignment>) {
     let started = Instant::now();
     let lease = pb::LeaseRef {
         video_id: a.video_id.clone(),
@@ -310,10 +336,16 @@ async fn process(
         Ending::Committed => {
             metrics::counter!("huginn_worker_videos_done_total").increment(1);
             metrics::histogram!("huginn_worker_video_seconds").record(started.elapsed().as_secs_f64());
-            if let Err(e) = work.complete(pb::CompleteRequest { lease: Some(lease) }).await {
-                tracing::warn!(video_id = %a.video_id, "complete: {}", e.message());
-            } else {
-                tracing::info!(video_id = %a.video_id, seconds = started.elapsed().as_secs_f64(), "done");
+            let request = pb::CompleteRequest {
+                lease: Some(lease),
+                next: (!shared.draining.load(Ordering::SeqCst)).then(|| next_lease(shared)),
+            };
+            match work.complete(request).await {
+                Err(e) => tracing::warn!(video_id = %a.video_id, "complete: {}", e.message()),
+                Ok(r) => {
+                    tracing::info!(video_id = %a.video_id, seconds = started.elapsed().as_secs_f64(), "done");
+                    return (miner, r.into_inner().next);
+                }
             }
         }
         Ending::Failed { retryable, error } => {
@@ -337,7 +369,7 @@ async fn process(
         }
         Ending::Gone => tracing::warn!(video_id = %a.video_id, "lease lost or job cancelled: nothing committed"),
     }
-    miner
+    (miner, None)
 }
 
 async fn attempt(
