@@ -869,7 +869,14 @@ impl pb::work_server::Work for Coordinator {
                 .call((lease, worker.clone()))
                 .await
                 .ok_or_else(stopping)??;
-            let next = self.lease_waiting(&worker, next.wait_ms, Some(granted)).await?;
+            // The completion is recorded: from here an error only means no next video.
+            let next = match self.lease_waiting(&worker, next.wait_ms, Some(granted)).await {
+                Ok(next) => next,
+                Err(e) => {
+                    tracing::warn!("completed, but leasing the next video failed: {}", e.message());
+                    None
+                }
+            };
             Ok(Response::new(pb::CompleteResponse { next }))
         })
         .await
