@@ -220,23 +220,22 @@ impl Cluster {
 
     /// Ends attempts ([`Cluster::end_attempts`]), then records leases ([`Cluster::lease`]),
     /// in one transaction: one commit, so one WAL flush, for a worker that completes a video
-    /// and leases its next one. Both or neither apply.
+    /// and leases its next one. Both or neither apply. With only one kind, its one statement
+    /// commits alone (no BEGIN and COMMIT round trips).
     pub async fn end_attempts_and_lease(
         &self,
         ends: &[AttemptEnd],
         requests: &[(String, String)],
     ) -> Result<(u64, Vec<Granted>), StoreError> {
+        if requests.is_empty() {
+            return Ok((self.end_attempts(ends).await?, Vec::new()));
+        }
+        if ends.is_empty() {
+            return Ok((0, self.lease(requests).await?));
+        }
         let mut tx = self.pool.begin().await?;
-        let applied = if ends.is_empty() {
-            0
-        } else {
-            Self::end_attempts_on(&mut tx, ends).await?
-        };
-        let granted = if requests.is_empty() {
-            Vec::new()
-        } else {
-            Self::lease_on(&mut tx, requests).await?
-        };
+        let applied = Self::end_attempts_on(&mut tx, ends).await?;
+        let granted = Self::lease_on(&mut tx, requests).await?;
         tx.commit().await?;
         Ok((applied, granted))
     }

@@ -36,9 +36,9 @@ struct Inner {
     settings: LeaseSettings,
     leaser: Batcher<String, Result<Option<Granted>, Status>>,
     ender: Batcher<AttemptEnd, Result<(), Status>>,
-    completer: Batcher<LeaseRef, Result<(), Status>>,
-    /// Completes that also lease the worker's next video (`CompleteRequest.next`).
-    cycler: Batcher<(LeaseRef, String), Result<Option<Granted>, Status>>,
+    /// Completes, each with the worker that wants its next video leased too
+    /// (`CompleteRequest.next`), if any.
+    completer: Batcher<(LeaseRef, Option<String>), Result<Option<Granted>, Status>>,
 }
 
 /// The coordinator's state, shared by both services. Cheap to clone.
@@ -113,23 +113,14 @@ impl Coordinator {
                 }
             })
         };
-        // Completions take both steps in one batch: one Redis script and one Postgres
-        // transaction for every Complete that waited.
+        // Completions take every step in one batch: one complete script, one claim script for
+        // the next videos asked for, and one Postgres transaction for every Complete that
+        // waited, so a worker going straight on waits for one commit per video rather than two.
         let completer = {
             let (cluster, queue) = (cluster.clone(), queue.clone());
-            Batcher::spawn(1, 512, move |leases: Vec<LeaseRef>| {
+            Batcher::spawn(1, 512, move |items: Vec<(LeaseRef, Option<String>)>| {
                 let (cluster, queue) = (cluster.clone(), queue.clone());
-                async move { complete_batch(&cluster, &queue, leases).await }
-            })
-        };
-        // A completion and the next lease of the same worker: one Redis script each and one
-        // Postgres transaction for every such request that waited, so a worker going straight
-        // on waits for one commit per video rather than two.
-        let cycler = {
-            let (cluster, queue) = (cluster.clone(), queue.clone());
-            Batcher::spawn(1, 512, move |items: Vec<(LeaseRef, String)>| {
-                let (cluster, queue) = (cluster.clone(), queue.clone());
-                async move { complete_and_lease_batch(&cluster, &queue, lease_ms, items).await }
+                async move { complete_batch(&cluster, &queue, lease_ms, items).await }
             })
         };
         Ok(Self {
@@ -141,7 +132,6 @@ impl Coordinator {
                 leaser,
                 ender,
                 completer,
-                cycler,
             }),
         })
     }
@@ -402,38 +392,16 @@ async fn settle_claims(queue: &Queue, claimed: &[Claimed], granted: Vec<Granted>
     answers
 }
 
-/// One batch of Complete requests: end the leases in Redis (only live holders), then record
-/// the completed attempts in Postgres, fenced by epoch.
-async fn complete_batch(cluster: &Cluster, queue: &Queue, leases: Vec<LeaseRef>) -> Vec<Result<(), Status>> {
-    let completed = match queue.complete_many(&leases).await {
-        Ok(c) => c,
-        Err(e) => {
-            let status = redis_status(e);
-            return leases.iter().map(|_| Err(status.clone())).collect();
-        }
-    };
-    let ends = completed_ends(&leases, &completed);
-    let recorded = if ends.is_empty() {
-        Ok(())
-    } else {
-        cluster.end_attempts(&ends).await.map(|_| ()).map_err(store_status)
-    };
-    leases
-        .iter()
-        .zip(completed)
-        .map(|(lease, c)| completion_answer(lease, c, &recorded))
-        .collect()
-}
-
-/// One batch of Completes that lease the worker's next video too: end the leases in Redis,
-/// claim a video for each worker whose completion held, and record both in one Postgres
-/// transaction. A completion that fails leases nothing; a claim Redis cannot make leaves the
-/// completion standing with no next video (the worker leases as usual).
-async fn complete_and_lease_batch(
+/// One batch of Complete requests: end the leases in Redis (only live holders), claim a next
+/// video for each worker that asked for one and whose completion held, then record the
+/// completed attempts (fenced by epoch) and the new leases in one Postgres transaction. A
+/// completion that fails leases nothing; a claim Redis cannot make leaves the completion
+/// standing with no next video (the worker leases as usual).
+async fn complete_batch(
     cluster: &Cluster,
     queue: &Queue,
     lease_ms: i64,
-    items: Vec<(LeaseRef, String)>,
+    items: Vec<(LeaseRef, Option<String>)>,
 ) -> Vec<Result<Option<Granted>, Status>> {
     let leases: Vec<LeaseRef> = items.iter().map(|(lease, _)| lease.clone()).collect();
     let completed = match queue.complete_many(&leases).await {
@@ -447,7 +415,7 @@ async fn complete_and_lease_batch(
         .iter()
         .zip(&completed)
         .filter(|(_, c)| matches!(c, Completed::Ok))
-        .map(|((_, worker), _)| worker.clone())
+        .filter_map(|((_, next), _)| next.clone())
         .collect();
     let claimed = if next_workers.is_empty() {
         Vec::new()
@@ -460,13 +428,14 @@ async fn complete_and_lease_batch(
     let ends = completed_ends(&leases, &completed);
     match cluster.end_attempts_and_lease(&ends, &claim_requests(&claimed)).await {
         Ok((_, granted)) => {
+            // The claims are in the order of the workers that asked; fewer when the queue ran dry.
             let mut grants = settle_claims(queue, &claimed, granted).await.into_iter();
-            leases
+            items
                 .iter()
                 .zip(completed)
-                .map(|(lease, c)| match c {
-                    Completed::Ok => Ok(grants.next().flatten()),
-                    other => completion_answer(lease, other, &Ok(())).map(|_| None),
+                .map(|((lease, next), c)| match (c, next) {
+                    (Completed::Ok, Some(_)) => Ok(grants.next().flatten()),
+                    (c, _) => completion_answer(lease, c, &Ok(())).map(|_| None),
                 })
                 .collect()
         }
@@ -857,20 +826,17 @@ impl pb::work_server::Work for Coordinator {
             let span = tracing::Span::current();
             span.record("video_id", lease.video_id.as_str());
             span.record("epoch", lease.epoch);
-            let stopping = || Status::unavailable("the coordinator is stopping");
-            let Some(next) = r.next else {
-                self.inner.completer.call(lease).await.ok_or_else(stopping)??;
-                return Ok(Response::new(pb::CompleteResponse { next: None }));
-            };
-            let worker = next.worker_id.clone();
             let granted = self
                 .inner
-                .cycler
-                .call((lease, worker.clone()))
+                .completer
+                .call((lease, r.next.as_ref().map(|n| n.worker_id.clone())))
                 .await
-                .ok_or_else(stopping)??;
+                .unwrap_or_else(|| Err(Status::unavailable("the coordinator is stopping")))?;
+            let Some(next) = r.next else {
+                return Ok(Response::new(pb::CompleteResponse { next: None }));
+            };
             // The completion is recorded: from here an error only means no next video.
-            let next = match self.lease_waiting(&worker, next.wait_ms, Some(granted)).await {
+            let next = match self.lease_waiting(&next.worker_id, next.wait_ms, Some(granted)).await {
                 Ok(next) => next,
                 Err(e) => {
                     tracing::warn!("completed, but leasing the next video failed: {}", e.message());

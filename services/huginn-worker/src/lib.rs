@@ -268,11 +268,7 @@ async fn slot_loop(shared: Arc<Shared>, slot: usize) {
     }
     // Leased by the last Complete as the drain began: hand it back untouched.
     if let Some(a) = next {
-        let lease = pb::LeaseRef {
-            video_id: a.video_id.clone(),
-            epoch: a.epoch,
-            worker_id: shared.worker_id.clone(),
-        };
+        let lease = lease_of(&shared, &a);
         if let Err(e) = shared
             .work
             .clone()
@@ -281,6 +277,15 @@ async fn slot_loop(shared: Arc<Shared>, slot: usize) {
         {
             tracing::warn!(video_id = %a.video_id, "release: {}", e.message());
         }
+    }
+}
+
+/// This worker's lease of an assignment, as Renew, Complete, Fail and Release name it.
+fn lease_of(shared: &Shared, a: &pb::Assignment) -> pb::LeaseRef {
+    pb::LeaseRef {
+        video_id: a.video_id.clone(),
+        epoch: a.epoch,
+        worker_id: shared.worker_id.clone(),
     }
 }
 
@@ -312,11 +317,7 @@ async fn process(
     miner: Option<(MineConfig, Miner)>,
 ) -> (Option<(MineConfig, Miner)>, Option<pb::Assignment>) {
     let started = Instant::now();
-    let lease = pb::LeaseRef {
-        video_id: a.video_id.clone(),
-        epoch: a.epoch,
-        worker_id: shared.worker_id.clone(),
-    };
+    let lease = lease_of(shared, &a);
     tracing::info!(video_id = %a.video_id, epoch = a.epoch, attempt = a.attempt, "leased");
     let stop = Arc::new(AtomicBool::new(false));
     let lost = Arc::new(AtomicBool::new(false));
