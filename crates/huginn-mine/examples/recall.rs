@@ -4,7 +4,7 @@
 //! ```text
 //! cargo run --release --example recall -- street:3 room:3 loop:3 street:5 room:5 loop:5 \
 //!     street:7 room:7 loop:7 [--min-predicted-overlap 0.3] [--coarse-threshold 6] [--most-calls 8] [--threshold τ]
-//!     [--coarse-size 224] [--coarse-features 500] [--why]
+//!     [--coarse-size 224] [--coarse-features 500] [--rescue-from 0.5] [--why]
 //! ```
 //!
 //! `--why` also mines each scene in exhaustive mode and says why each true pair the prefilter
@@ -118,6 +118,7 @@ fn main() -> Result<(), String> {
             "--min-predicted-overlap" => config.prefilter.min_predicted_overlap = value(&arg)?,
             "--coarse-threshold" => config.prefilter.coarse_threshold = value(&arg)?,
             "--most-calls" => config.prefilter.most_calls_per_frame_pair = value(&arg)? as usize,
+            "--rescue-from" => config.refine.rescue_from_mu_share = value(&arg)?,
             "--threshold" => config.threshold = Some(value(&arg)?),
             "--coarse-size" => config.prefilter.coarse_size_px = value(&arg)? as u32,
             "--coarse-features" => config.prefilter.coarse_features = value(&arg)? as i32,

@@ -23,6 +23,10 @@ pub struct RefineConfig {
     pub max_calls: usize,
     /// First step of the yaw/pitch search, degrees (halved when no step improves μ).
     pub step_deg: f64,
+    /// A combination whose first call fails with μ at least this share of τ (and a pose
+    /// that turns the views towards each other) is refined too, and kept if its refined
+    /// views pass. 1 turns this off.
+    pub rescue_from_mu_share: f64,
 }
 
 impl Default for RefineConfig {
@@ -31,6 +35,7 @@ impl Default for RefineConfig {
             enabled: true,
             max_calls: 4,
             step_deg: 10.0,
+            rescue_from_mu_share: 0.5,
         }
     }
 }
@@ -221,6 +226,12 @@ impl MineConfig {
             return bad(format!(
                 "prefilter.min_predicted_overlap {} must be in 0..=1",
                 p.min_predicted_overlap
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.refine.rescue_from_mu_share) {
+            return bad(format!(
+                "refine.rescue_from_mu_share {} must be in 0..=1",
+                self.refine.rescue_from_mu_share
             ));
         }
         if !(self.camera_height_m > 0.0 && self.camera_height_m < 10.0) {

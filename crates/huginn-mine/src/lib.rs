@@ -70,6 +70,8 @@ pub struct Summary {
     /// Kept without any metric scale (translation unknown), never silently dropped.
     pub unscaled: usize,
     pub refined: usize,
+    /// Kept pairs whose first call fell short of τ and whose refined views passed.
+    pub rescued: usize,
     /// Mean increase of μ over the refined pairs.
     pub mean_mu_gain_from_refinement: f64,
     /// Frame pairs with at least one kept view pair (edges of the frame graph).
@@ -82,7 +84,8 @@ impl std::fmt::Display for Summary {
         write!(
             f,
             "{} frames, {} model calls ({} window, {} refinement, {} propagation) and {} coarse estimates, \
-             {} pairs kept ({} by propagation) over {} frame pairs, {} without a metric scale, {} near-duplicates dropped",
+             {} pairs kept ({} by propagation, {} near misses rescued by refinement) over {} frame pairs, \
+             {} without a metric scale, {} near-duplicates dropped",
             self.frames,
             self.model_calls,
             self.window_calls,
@@ -91,6 +94,7 @@ impl std::fmt::Display for Summary {
             self.coarse_estimates,
             self.kept,
             self.kept_by_propagation,
+            self.rescued,
             self.frame_pairs_kept,
             self.unscaled,
             self.near_duplicates
@@ -181,6 +185,9 @@ impl Miner {
             SiftEstimator::new(SiftSettings {
                 features: config.prefilter.coarse_features,
                 threshold: config.prefilter.coarse_threshold,
+                // The coarse pass ranks by its first matches: a second look per combination
+                // would cost what the pass is there to save.
+                guided_matching: false,
                 ..SiftSettings::default()
             })
             .expect("validated coarse settings")
@@ -212,6 +219,26 @@ impl Miner {
 
     fn passes(&self, e: &PairEstimate) -> bool {
         e.pose.is_some() && e.confidence >= self.tau
+    }
+
+    /// A failed estimate worth refining anyway: it has a pose, μ reaches the configured share
+    /// of τ, and the pose turns b's view towards a's content by more than a degree. Views
+    /// that face away from each other by tens of degrees share their content at a slant that
+    /// distorts its look; turned to face it, the same frames often pass (refinement's first
+    /// candidate is exactly that turn).
+    fn is_near_miss(&self, e: &PairEstimate, b: &ViewSpec) -> bool {
+        let share = self.config.refine.rescue_from_mu_share;
+        let Some(pose) = e
+            .pose
+            .filter(|_| self.config.refine.enabled && self.config.refine.max_calls > 0 && share < 1.0)
+        else {
+            return false;
+        };
+        if e.confidence < share * self.tau {
+            return false;
+        }
+        let (yaw, pitch) = search::turn_towards(b, &pose.rotation);
+        search::wrap_deg(yaw - b.yaw_deg).abs() > 1.0 || (pitch.clamp(-60.0, 60.0) - b.pitch_deg).abs() > 1.0
     }
 
     /// Mines one video. `progress` is called after each sampled frame and at the end.
@@ -445,17 +472,24 @@ impl Miner {
                     passed,
                 });
             }
-            if !passed {
+            let initial = (self.specs[i], self.specs[j]);
+            if !passed && !self.is_near_miss(&estimate, &initial.1) {
                 continue;
             }
-            summary.overlapping += 1;
-            let initial = (self.specs[i], self.specs[j]);
             let initial_mu = estimate.confidence;
             let (refined, estimate, calls) = self.refine(frames, t, u, initial, estimate)?;
             summary.model_calls += calls;
             match found_by {
                 FoundBy::Window => summary.refinement_calls += calls,
                 FoundBy::Propagation => summary.propagation_calls += calls,
+            }
+            if !self.passes(&estimate) {
+                // A near miss that turning the views did not lift over τ.
+                continue;
+            }
+            summary.overlapping += 1;
+            if !passed {
+                summary.rescued += 1;
             }
             overlapping.push((i, j, initial, initial_mu, refined, estimate));
         }

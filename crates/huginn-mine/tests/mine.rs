@@ -96,6 +96,7 @@ impl DepthModel for TruthDepth {
 #[test]
 fn mining_synthetic_scenes_meets_the_goals() {
     let mut rows = Vec::new();
+    let mut rescued = 0;
     for kind in [SceneKind::Street, SceneKind::Room, SceneKind::Loop] {
         let dir = tempfile::tempdir().unwrap();
         let truth = synth(dir.path(), kind, 3, 7.0);
@@ -114,6 +115,7 @@ fn mining_synthetic_scenes_meets_the_goals() {
         let scale = r.median_scale_error.expect("some pairs are scaled");
         assert!(scale <= 0.10, "{}: median scale error {scale:.3}", kind.name());
         rows.push(r);
+        rescued += mined.summary.rescued;
         // Every stored pair is complete and its scale source is explicit.
         for p in &mined.pairs {
             assert_eq!(
@@ -146,8 +148,11 @@ fn mining_synthetic_scenes_meets_the_goals() {
     assert!(precision >= 0.95, "precision {precision:.3}");
     // 0.75 when matches alone ranked the combinations; the predicted overlap lifted it to 0.83,
     // sharing the calls of a new frame's frame pairs to 0.86, each pixel's own depth in the
-    // prediction to 0.90 (exhaustive mode, four times the calls: 0.95).
+    // prediction to 0.90, guided matching and refining near misses to 0.906 (exhaustive
+    // mode, four times the calls: 0.95).
     assert!(recall >= 0.87, "recall {recall:.3}");
+    // Near misses are refined, and some pass: the room scene's rescue them.
+    assert!(rescued >= 1, "no near miss was rescued by refinement");
     assert!(rotation <= 0.5, "rotation {rotation:.2}°");
     assert!(direction <= 3.0, "direction {direction:.2}°");
 }

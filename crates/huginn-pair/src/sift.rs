@@ -48,6 +48,9 @@ pub struct SiftSettings {
     pub threshold: f64,
     /// Views whose keypoints are kept for reuse.
     pub cached_views: usize,
+    /// A translation explaining fewer than τ matches gets a second, guided matching along its
+    /// epipolar lines before it is judged.
+    pub guided_matching: bool,
 }
 
 impl Default for SiftSettings {
@@ -60,6 +63,7 @@ impl Default for SiftSettings {
             rotation_residual_px: 0.5,
             threshold: 20.0,
             cached_views: 256,
+            guided_matching: true,
         }
     }
 }
@@ -111,7 +115,7 @@ impl SiftEstimator {
         let mut evidence = BTreeMap::new();
         evidence.insert("keypoints_a", fa.points.len() as f64);
         evidence.insert("keypoints_b", fb.points.len() as f64);
-        let matches = mutual_matches(fa, fb, s.ratio)?;
+        let mut matches = mutual_matches(fa, fb, s.ratio)?;
         evidence.insert("matches", matches.len() as f64);
         let mut estimate = PairEstimate {
             pose: None,
@@ -125,51 +129,41 @@ impl SiftEstimator {
         }
         let (ka, kb) = (a.spec.intrinsics(), b.spec.intrinsics());
         let focal = (ka.fx + kb.fx) / 2.0;
-        let rays_a: Vec<Vector3<f64>> = matches
-            .iter()
-            .map(|(i, _)| ka.ray(fa.points[*i].0, fa.points[*i].1))
-            .collect();
-        let rays_b: Vec<Vector3<f64>> = matches
-            .iter()
-            .map(|(_, j)| kb.ray(fb.points[*j].0, fb.points[*j].1))
-            .collect();
-        // OpenCV's USAC solvers are tuned for pixel coordinates (their neighbourhood grids and
-        // thresholds are in pixels), so both fits run on pixels with the real camera matrices.
-        let pixels_a = cv::points2(matches.iter().map(|(i, _)| fa.points[*i]));
-        let pixels_b = cv::points2(matches.iter().map(|(_, j)| fb.points[*j]));
-        let cameras = (cv::camera_matrix(&ka)?, cv::camera_matrix(&kb)?);
+        let mut fitted = self.fit((fa, &ka), (fb, &kb), &matches)?;
+        // A second look at a translation that explains too few matches: wide baselines and
+        // strong rotations distort the views' patches, so the global ratio test drops many true
+        // correspondences. Matching again along the first fit's epipolar lines, against far
+        // fewer rivals, recovers them; the pose is then fitted afresh on the larger set.
+        if s.guided_matching
+            && !fitted.rotation_explains(focal, s.rotation_residual_px)
+            && let Some(t) = &fitted.translation
+        {
+            let seed = t.inlier_count();
+            if seed >= MIN_GUIDED_SEED && (seed as f64) < s.threshold {
+                let guided = guided_matches((fa, &ka), (fb, &kb), &matches, t, s.ratio, s.essential_threshold_px);
+                estimate.evidence.insert("guided_matches", guided.len() as f64);
+                if guided.len() > seed {
+                    let refit = self.fit((fa, &ka), (fb, &kb), &guided)?;
+                    if refit.translation.as_ref().is_some_and(|r| r.inlier_count() > seed) {
+                        matches = guided;
+                        fitted = refit;
+                    }
+                }
+            }
+        }
 
-        let rotation_fit = fit_rotation(
-            &pixels_a,
-            &pixels_b,
-            (&ka, &kb),
-            &rays_a,
-            &rays_b,
-            s.homography_threshold_px,
-        )?;
-        let translation_fit = fit_translation(
-            &pixels_a,
-            &pixels_b,
-            &rays_a,
-            &rays_b,
-            &cameras,
-            ka == kb,
-            s.essential_threshold_px,
-        )?;
         let est = &mut estimate.evidence;
-        if let Some(r) = &rotation_fit {
+        if let Some(r) = &fitted.rotation {
             est.insert("homography_inliers", r.inliers as f64);
             est.insert("rotation_residual_px", r.residual_rad * focal);
         }
-        if let Some(t) = &translation_fit {
-            est.insert("essential_inliers", t.inliers.iter().filter(|k| **k).count() as f64);
+        if let Some(t) = &fitted.translation {
+            est.insert("essential_inliers", t.inlier_count() as f64);
             est.insert("parallax_deg", t.parallax_deg);
         }
 
-        let rotation_explains = rotation_fit
-            .as_ref()
-            .is_some_and(|r| r.residual_rad * focal <= s.rotation_residual_px);
-        match (rotation_fit, translation_fit) {
+        let rotation_explains = fitted.rotation_explains(focal, s.rotation_residual_px);
+        match (fitted.rotation, fitted.translation) {
             (Some(r), _) if rotation_explains => {
                 estimate.confidence = r.inliers as f64;
                 estimate.pose = Some(RelativePose {
@@ -178,8 +172,7 @@ impl SiftEstimator {
                 });
             }
             (_, Some(t)) => {
-                let count = t.inliers.iter().filter(|k| **k).count();
-                estimate.confidence = count as f64;
+                estimate.confidence = t.inlier_count() as f64;
                 estimate.depth_samples = depth_samples(&matches, fa, &t);
                 estimate.pose = Some(RelativePose {
                     rotation: t.rotation,
@@ -199,14 +192,172 @@ impl SiftEstimator {
         }
         Ok(estimate)
     }
+
+    /// Both fits (a rotation through a homography, a translation through an essential matrix)
+    /// on one set of matches.
+    fn fit(
+        &self,
+        (fa, ka): (&Features, &Intrinsics),
+        (fb, kb): (&Features, &Intrinsics),
+        matches: &[(usize, usize)],
+    ) -> Result<Fitted, PairError> {
+        let s = &self.settings;
+        let rays_a: Vec<Vector3<f64>> = matches
+            .iter()
+            .map(|(i, _)| ka.ray(fa.points[*i].0, fa.points[*i].1))
+            .collect();
+        let rays_b: Vec<Vector3<f64>> = matches
+            .iter()
+            .map(|(_, j)| kb.ray(fb.points[*j].0, fb.points[*j].1))
+            .collect();
+        // OpenCV's USAC solvers are tuned for pixel coordinates (their neighbourhood grids and
+        // thresholds are in pixels), so both fits run on pixels with the real camera matrices.
+        let pixels_a = cv::points2(matches.iter().map(|(i, _)| fa.points[*i]));
+        let pixels_b = cv::points2(matches.iter().map(|(_, j)| fb.points[*j]));
+        let cameras = (cv::camera_matrix(ka)?, cv::camera_matrix(kb)?);
+        let rotation = fit_rotation(
+            &pixels_a,
+            &pixels_b,
+            (ka, kb),
+            &rays_a,
+            &rays_b,
+            s.homography_threshold_px,
+        )?;
+        let translation = fit_translation(
+            &pixels_a,
+            &pixels_b,
+            &rays_a,
+            &rays_b,
+            &cameras,
+            ka == kb,
+            s.essential_threshold_px,
+        )?;
+        Ok(Fitted { rotation, translation })
+    }
+}
+
+/// What [`SiftEstimator::fit`] found.
+struct Fitted {
+    rotation: Option<RotationFit>,
+    translation: Option<TranslationFit>,
+}
+
+impl Fitted {
+    /// The rotation explains the matches to within the keypoint noise: no measurable baseline.
+    fn rotation_explains(&self, focal: f64, residual_px: f64) -> bool {
+        self.rotation
+            .as_ref()
+            .is_some_and(|r| r.residual_rad * focal <= residual_px)
+    }
+}
+
+/// Fewest essential inliers worth a guided second look: below this the first fit is as
+/// likely chance as geometry, and its epipolar lines would guide nowhere.
+const MIN_GUIDED_SEED: usize = 8;
+
+/// Matches along the epipolar lines of `fit`: each keypoint of a takes its nearest descriptor
+/// among b's keypoints within twice the essential threshold of its line (both ways), when that
+/// one passes the ratio test against its rivals in the band and looks no less alike than the
+/// fit's own inliers do (its descriptor distance at most their largest); each keypoint of b
+/// keeps its nearest. The fit's inliers are kept.
+fn guided_matches(
+    (fa, ka): (&Features, &Intrinsics),
+    (fb, kb): (&Features, &Intrinsics),
+    matches: &[(usize, usize)],
+    fit: &TranslationFit,
+    ratio: f32,
+    threshold_px: f64,
+) -> Vec<(usize, usize)> {
+    let t = fit.translation;
+    let cross = nalgebra::Matrix3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0);
+    // x_b = R x_a + t, so b's rays meet the lines E·r_a and a's rays the lines Eᵀ·r_b.
+    let essential = cross * fit.rotation.matrix();
+    fn descriptor(f: &Features, k: usize) -> &[f32] {
+        &f.descriptors[k * 128..(k + 1) * 128]
+    }
+    let distance = |i: usize, j: usize| -> f32 {
+        descriptor(fa, i)
+            .iter()
+            .zip(descriptor(fb, j))
+            .map(|(x, y)| (x - y) * (x - y))
+            .sum::<f32>()
+            .sqrt()
+    };
+    let inliers: Vec<(usize, usize)> = matches
+        .iter()
+        .zip(&fit.inliers)
+        .filter(|(_, k)| **k)
+        .map(|(m, _)| *m)
+        .collect();
+    let Some(bound) = inliers.iter().map(|&(i, j)| distance(i, j)).max_by(f32::total_cmp) else {
+        return Vec::new();
+    };
+    let band = 2.0 * threshold_px;
+    let rays_b: Vec<Vector3<f64>> = fb.points.iter().map(|p| kb.ray(p.0, p.1)).collect();
+    let lines_in_a: Vec<Vector3<f64>> = rays_b.iter().map(|r| essential.transpose() * r).collect();
+    // Pixels off a line l in normalised coordinates: |r·l| / |l.xy| times the focal length.
+    let off = |line: &Vector3<f64>, ray: &Vector3<f64>, focal: f64| {
+        let norm = line.x.hypot(line.y);
+        if norm < 1e-12 {
+            f64::INFINITY
+        } else {
+            line.dot(ray).abs() / norm * focal
+        }
+    };
+    // For each keypoint of b, its best guided match so far: (distance, keypoint of a).
+    let mut best_of_b: Vec<Option<(f32, usize)>> = vec![None; fb.points.len()];
+    for (i, p) in fa.points.iter().enumerate() {
+        let ray_a = ka.ray(p.0, p.1);
+        let line_in_b = essential * ray_a;
+        let (mut first, mut second): (Option<(f32, usize)>, f32) = (None, f32::INFINITY);
+        for (j, (ray_b, line_in_a)) in rays_b.iter().zip(&lines_in_a).enumerate() {
+            if off(&line_in_b, ray_b, kb.fx) > band || off(line_in_a, &ray_a, ka.fx) > band {
+                continue;
+            }
+            let d = distance(i, j);
+            match first {
+                Some((d1, _)) if d >= d1 => second = second.min(d),
+                _ => {
+                    if let Some((d1, _)) = first {
+                        second = second.min(d1);
+                    }
+                    first = Some((d, j));
+                }
+            }
+        }
+        if let Some((d, j)) = first
+            && d <= bound
+            && d < ratio * second
+            && best_of_b[j].is_none_or(|(kept, _)| d < kept)
+        {
+            best_of_b[j] = Some((d, i));
+        }
+    }
+    let mut guided: Vec<(usize, usize)> = best_of_b
+        .iter()
+        .enumerate()
+        .filter_map(|(j, m)| m.map(|(_, i)| (i, j)))
+        .collect();
+    for m in inliers {
+        if !guided.iter().any(|g| g.0 == m.0 || g.1 == m.1) {
+            guided.push(m);
+        }
+    }
+    guided.sort_unstable();
+    guided
 }
 
 impl PairModel for SiftEstimator {
     fn name(&self) -> String {
         let s = &self.settings;
         format!(
-            "sift-magsac(features={},ratio={},essential_px={},homography_px={},rotation_px={})",
-            s.features, s.ratio, s.essential_threshold_px, s.homography_threshold_px, s.rotation_residual_px
+            "sift-magsac(features={},ratio={},essential_px={},homography_px={},rotation_px={}{})",
+            s.features,
+            s.ratio,
+            s.essential_threshold_px,
+            s.homography_threshold_px,
+            s.rotation_residual_px,
+            if s.guided_matching { ",guided" } else { "" }
         )
     }
 
@@ -341,6 +492,12 @@ struct TranslationFit {
     parallax_deg: f64,
 }
 
+impl TranslationFit {
+    fn inlier_count(&self) -> usize {
+        self.inliers.iter().filter(|k| **k).count()
+    }
+}
+
 fn fit_translation(
     pa: &Vector<core::Point2d>,
     pb: &Vector<core::Point2d>,
@@ -451,4 +608,95 @@ fn depth_samples(matches: &[(usize, usize)], fa: &Features, fit: &TranslationFit
             })
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use huginn_core::ViewSpec;
+
+    /// A small deterministic generator (the test needs no crate for it).
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    /// Two views of 60 points; in b, every other point has a look-alike keypoint (a repeated
+    /// texture) far from its epipolar line. The look-alikes defeat the global ratio test, not
+    /// the guided matching.
+    #[test]
+    fn guided_matching_recovers_correspondences_the_ratio_test_drops_and_takes_no_look_alike() {
+        let spec = ViewSpec {
+            yaw_deg: 0.0,
+            pitch_deg: 0.0,
+            roll_deg: 0.0,
+            fov_deg: 90.0,
+            width: 256,
+            height: 256,
+        };
+        let k = spec.intrinsics();
+        let rotation = Rotation3::from_axis_angle(&Vector3::y_axis(), 20f64.to_radians());
+        let translation = Vector3::new(-1.0, 0.1, 0.3).normalize();
+        let mut rng = Lcg(7);
+        let (mut fa, mut fb) = (
+            Features {
+                points: Vec::new(),
+                descriptors: Vec::new(),
+            },
+            Features {
+                points: Vec::new(),
+                descriptors: Vec::new(),
+            },
+        );
+        let mut truth = Vec::new();
+        let mut look_alikes = Vec::new();
+        while truth.len() < 60 {
+            let p = Vector3::new(rng.next() * 6.0 - 3.0, rng.next() * 6.0 - 3.0, 3.0 + rng.next() * 5.0);
+            let (Some(pa), Some(pb)) = (k.project(&p), k.project(&(rotation * p + translation))) else {
+                continue;
+            };
+            let inside = |(u, v): (f64, f64)| (0.0..255.0).contains(&u) && (0.0..255.0).contains(&v);
+            if !inside(pa) || !inside(pb) {
+                continue;
+            }
+            let descriptor: Vec<f32> = (0..128).map(|_| (rng.next() * 40.0) as f32).collect();
+            let noisy = |rng: &mut Lcg| -> Vec<f32> {
+                descriptor.iter().map(|d| d + (rng.next() * 2.0 - 1.0) as f32).collect()
+            };
+            fa.points.push(pa);
+            fa.descriptors.extend(&descriptor);
+            truth.push((fa.points.len() - 1, fb.points.len()));
+            fb.points.push(pb);
+            fb.descriptors.extend(noisy(&mut rng));
+            if truth.len() % 2 == 0 {
+                // The look-alike: the mirror image of the true keypoint, off its epipolar line.
+                look_alikes.push(fb.points.len());
+                fb.points.push((255.0 - pb.0, 255.0 - pb.1));
+                fb.descriptors.extend(noisy(&mut rng));
+            }
+        }
+        let plain = mutual_matches(&fa, &fb, 0.85).unwrap();
+        assert!(plain.len() <= 32, "the ratio test keeps {} of 60", plain.len());
+        assert!(plain.iter().all(|m| truth.contains(m)));
+        let fit = TranslationFit {
+            rotation,
+            translation,
+            inliers: vec![true; plain.len()],
+            points: vec![None; plain.len()],
+            parallax_deg: 10.0,
+        };
+        let guided = guided_matches((&fa, &k), (&fb, &k), &plain, &fit, 0.85, 1.0);
+        let recovered = guided.iter().filter(|m| truth.contains(m)).count();
+        assert!(recovered >= 55, "guided matching recovers {recovered} of 60");
+        assert!(
+            guided.iter().all(|m| !look_alikes.contains(&m.1)),
+            "a look-alike was matched: {guided:?}"
+        );
+    }
 }
