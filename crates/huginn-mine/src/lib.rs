@@ -237,8 +237,7 @@ impl Miner {
         if e.confidence < share * self.tau {
             return false;
         }
-        let (yaw, pitch) = search::turn_towards(b, &pose.rotation);
-        search::wrap_deg(yaw - b.yaw_deg).abs() > 1.0 || (pitch.clamp(-60.0, 60.0) - b.pitch_deg).abs() > 1.0
+        turned_towards(b, &pose.rotation).is_some()
     }
 
     /// Mines one video. `progress` is called after each sampled frame and at the end.
@@ -605,17 +604,9 @@ impl Miner {
             0
         };
         let (mut best_specs, mut best, mut calls) = (start, first, 0usize);
-        let clamp_pitch = |p: f64| p.clamp(-60.0, 60.0);
         let mut candidates: Vec<(ViewSpec, ViewSpec)> = Vec::new();
-        if let Some(pose) = best.pose {
-            let (yaw, pitch) = search::turn_towards(&start.1, &pose.rotation);
-            let mut b = start.1;
-            (b.yaw_deg, b.pitch_deg) = (yaw, clamp_pitch(pitch));
-            if search::wrap_deg(b.yaw_deg - start.1.yaw_deg).abs() > 1.0
-                || (b.pitch_deg - start.1.pitch_deg).abs() > 1.0
-            {
-                candidates.push((start.0, b));
-            }
+        if let Some(b) = best.pose.and_then(|pose| turned_towards(&start.1, &pose.rotation)) {
+            candidates.push((start.0, b));
         }
         let mut step = self.config.refine.step_deg;
         let mut axis = 0usize;
@@ -715,6 +706,23 @@ impl Miner {
             summary,
         }
     }
+}
+
+/// Refinement keeps pitch within ±60°: beyond it the views face the sky or the floor.
+fn clamp_pitch(pitch_deg: f64) -> f64 {
+    pitch_deg.clamp(-60.0, 60.0)
+}
+
+/// View b turned towards a's content by the estimated rotation (b from a), pitch clamped;
+/// `None` when that turns it by a degree or less. Refinement's first candidate, and what makes
+/// a failed estimate a near miss worth refining.
+fn turned_towards(b: &ViewSpec, rotation_b_from_a: &nalgebra::Rotation3<f64>) -> Option<ViewSpec> {
+    let (yaw, pitch) = search::turn_towards(b, rotation_b_from_a);
+    let mut turned = *b;
+    (turned.yaw_deg, turned.pitch_deg) = (yaw, clamp_pitch(pitch));
+    let moved =
+        search::wrap_deg(turned.yaw_deg - b.yaw_deg).abs() > 1.0 || (turned.pitch_deg - b.pitch_deg).abs() > 1.0;
+    moved.then_some(turned)
 }
 
 /// The views of frames t and u that `combinations` pair up, `specs` giving each index's view.

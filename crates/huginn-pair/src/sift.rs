@@ -268,10 +268,8 @@ fn guided_matches(
     ratio: f32,
     threshold_px: f64,
 ) -> Vec<(usize, usize)> {
-    let t = fit.translation;
-    let cross = nalgebra::Matrix3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0);
     // x_b = R x_a + t, so b's rays meet the lines E·r_a and a's rays the lines Eᵀ·r_b.
-    let essential = cross * fit.rotation.matrix();
+    let essential = fit.translation.cross_matrix() * fit.rotation.matrix();
     fn descriptor(f: &Features, k: usize) -> &[f32] {
         &f.descriptors[k * 128..(k + 1) * 128]
     }
