@@ -162,30 +162,127 @@ pub fn share_calls(batch: &[Vec<Candidate>], budget: usize, most_per_frame_pair:
 }
 
 /// Rays through a grid of this many pixels a side, per view, for [`predicted_overlap`].
-const OVERLAP_GRID: usize = 16;
+pub const OVERLAP_GRID: usize = 16;
+
+/// Which cells of a view's [`predicted_overlap`] grid hold something another view can share:
+/// those whose luma varies by at least a minimum contrast around the plane that fits it best
+/// (the residual's standard deviation, luma in 0..1). Why: a clear sky, or any surface too
+/// plain to tell apart, is not content two views share (the synthetic truth counts sky as
+/// never shared), yet every pixel of a view lands somewhere in a view turned a little, so
+/// counting it put combinations that share a sky and little else in the prefilter's first
+/// tier. On the nine 7-s calibration scenes the predicted overlap of the combinations the
+/// coarse pass matched ran a median 0.17 above the true one with every cell counted, 0.135
+/// with content only (occlusion, not modelled, is most of the rest), and the prefilter's
+/// recall rose from 0.886 to 0.891 (0.882 to 0.898 on nine held-out scenes) at the same
+/// calls. Around a plane rather than the mean: a sky brightens steeply towards the horizon,
+/// and by the plain standard deviation 5% of the synthetic scenes' sky cells held content at
+/// the contrast that kept 96% of the box cells.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ContentGrid {
+    /// Row-major, `OVERLAP_GRID` a side; empty where every cell counts.
+    cells: Vec<bool>,
+}
+
+impl ContentGrid {
+    /// Every cell holds content: the overlap of the views' whole frames.
+    pub const fn everywhere() -> Self {
+        Self { cells: Vec::new() }
+    }
+
+    /// The cells of `image` (the view's pixels, at any size) whose luma's spread around its
+    /// best plane is at least `min_contrast`; 0 counts every cell.
+    pub fn of_image(image: &image::RgbImage, min_contrast: f64) -> Self {
+        if min_contrast <= 0.0 {
+            return Self::everywhere();
+        }
+        let (width, height) = (image.width() as usize, image.height() as usize);
+        let n = OVERLAP_GRID;
+        let span = |g: usize, side: usize| (g * side / n, ((g + 1) * side / n).max(g * side / n + 1).min(side));
+        let cells = (0..n * n)
+            .map(|k| {
+                let ((x0, x1), (y0, y1)) = (span(k % n, width), span(k / n, height));
+                residual_spread(image, (x0, x1), (y0, y1)).is_some_and(|spread| spread >= min_contrast)
+            })
+            .collect();
+        Self { cells }
+    }
+
+    /// Whether cell (gx, gy) holds content (row gy, column gx, of the grid's side).
+    pub fn holds(&self, gx: usize, gy: usize) -> bool {
+        self.cells.is_empty() || self.cells[gy * OVERLAP_GRID + gx]
+    }
+
+    /// The share of the cells that hold content.
+    pub fn share(&self) -> f64 {
+        if self.cells.is_empty() {
+            return 1.0;
+        }
+        self.cells.iter().filter(|&&c| c).count() as f64 / self.cells.len() as f64
+    }
+}
+
+/// The standard deviation of the luma (Rec. 601, 0..1) of the pixels `x0..x1` × `y0..y1`
+/// around the plane `a + b·x + c·y` that fits them best; `None` for an empty block. On a
+/// regular block the centred coordinates are orthogonal, so the plane's slopes are plain
+/// ratios and the residual variance is the variance less what each slope explains.
+fn residual_spread(image: &image::RgbImage, (x0, x1): (usize, usize), (y0, y1): (usize, usize)) -> Option<f64> {
+    let count = (x1.saturating_sub(x0) * y1.saturating_sub(y0)) as f64;
+    if count == 0.0 {
+        return None;
+    }
+    let (cx, cy) = ((x0 + x1 - 1) as f64 / 2.0, (y0 + y1 - 1) as f64 / 2.0);
+    let (mut sum, mut sum_sq, mut sum_x, mut sum_y, mut xx, mut yy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for y in y0..y1 {
+        for x in x0..x1 {
+            let [r, g, b] = image.get_pixel(x as u32, y as u32).0;
+            let luma = (0.299 * r as f64 + 0.587 * g as f64 + 0.114 * b as f64) / 255.0;
+            let (dx, dy) = (x as f64 - cx, y as f64 - cy);
+            sum += luma;
+            sum_sq += luma * luma;
+            sum_x += dx * luma;
+            sum_y += dy * luma;
+            xx += dx * dx;
+            yy += dy * dy;
+        }
+    }
+    let mean = sum / count;
+    let mut variance = sum_sq / count - mean * mean;
+    if xx > 0.0 {
+        variance -= sum_x * sum_x / xx / count;
+    }
+    if yy > 0.0 {
+        variance -= sum_y * sum_y / yy / count;
+    }
+    Some(variance.max(0.0).sqrt())
+}
 
 /// The overlap a relative pose (`x_b = R·x_a + t`) predicts for views `a` and `b`: of a grid of
-/// each view's pixels, the share that lands inside the other view, the smaller of the two
-/// ways. Each grid ray meets the scene at the depth of the pose's triangulated samples
-/// (`samples`, in a's frame, in the unit of `t`) nearest to its pixel, in a's image one way
-/// and b's the other; with no translation or no samples the scene is at infinity and only the
-/// rotation counts. Why per pixel rather than one plane at the median depth: a street's or
-/// room's near side and far side move apart as the camera moves, and which of them a view's
-/// edge holds decides whether a combination shares 20% or 35%; on the nine 7-s calibration
-/// scenes the prefilter's recall rose from 0.862 to 0.878 at the same calls. A coarse
-/// figure, made to rank combinations, not to measure them: occlusion is not modelled.
+/// each view's pixels, the share that holds content (`content`, a's and b's [`ContentGrid`])
+/// and lands inside the other view, the smaller of the two ways. Each grid ray meets the scene
+/// at the depth of the pose's triangulated samples (`samples`, in a's frame, in the unit of
+/// `t`) nearest to its pixel, in a's image one way and b's the other; with no translation or
+/// no samples the scene is at infinity and only the rotation counts. Why per pixel rather than
+/// one plane at the median depth: a street's or room's near side and far side move apart as
+/// the camera moves, and which of them a view's edge holds decides whether a combination
+/// shares 20% or 35%; on the nine 7-s calibration scenes the prefilter's recall rose from
+/// 0.862 to 0.878 at the same calls. A coarse figure, made to rank combinations, not to
+/// measure them: occlusion is not modelled.
 pub fn predicted_overlap(
     a: &ViewSpec,
     b: &ViewSpec,
     rotation_b_from_a: &Rotation3<f64>,
     translation: Option<&Vector3<f64>>,
     samples: &[DepthSample],
+    content: (&ContentGrid, &ContentGrid),
 ) -> f64 {
     let (ka, kb) = (a.intrinsics(), b.intrinsics());
     let r = rotation_b_from_a;
     let Some(t) = translation.filter(|_| !samples.is_empty()) else {
-        return share_seen(a, &ka, b, &kb, |ray, _| r * ray)
-            .min(share_seen(b, &kb, a, &ka, |ray, _| r.inverse() * ray));
+        return share_seen((a, &ka, content.0), (b, &kb), |ray, _| r * ray).min(share_seen(
+            (b, &kb, content.1),
+            (a, &ka),
+            |ray, _| r.inverse() * ray,
+        ));
     };
     // The samples as pixels and z-depths in each view.
     let points: Vec<Vector3<f64>> = samples.iter().map(|s| ka.ray(s.u, s.v) * s.depth).collect();
@@ -205,7 +302,7 @@ pub fn predicted_overlap(
         Some(depth) => r.inverse() * (ray * depth - t),
         None => r.inverse() * ray,
     };
-    share_seen(a, &ka, b, &kb, a_to_b).min(share_seen(b, &kb, a, &ka, b_to_a))
+    share_seen((a, &ka, content.0), (b, &kb), a_to_b).min(share_seen((b, &kb, content.1), (a, &ka), b_to_a))
 }
 
 /// The depth of the sample (pixel, depth) nearest to `pixel`. The nearest alone rather than a
@@ -219,19 +316,20 @@ fn depth_near(samples: &[((f64, f64), f64)], (x, y): (f64, f64)) -> Option<f64> 
         .map(|(_, depth)| depth)
 }
 
-/// Of a grid of `from`'s pixels, the share whose rays, carried by `carry(ray, pixel)` into
-/// `to`'s camera, land inside `to`.
+/// Of a grid of `from`'s pixels, the share that holds content and whose rays, carried by
+/// `carry(ray, pixel)` into `to`'s camera, land inside `to`.
 fn share_seen(
-    from: &ViewSpec,
-    k_from: &Intrinsics,
-    to: &ViewSpec,
-    k_to: &Intrinsics,
+    (from, k_from, content): (&ViewSpec, &Intrinsics, &ContentGrid),
+    (to, k_to): (&ViewSpec, &Intrinsics),
     carry: impl Fn(Vector3<f64>, (f64, f64)) -> Vector3<f64>,
 ) -> f64 {
     let n = OVERLAP_GRID;
     let mut inside = 0usize;
     for gy in 0..n {
         for gx in 0..n {
+            if !content.holds(gx, gy) {
+                continue;
+            }
             let x = (gx as f64 + 0.5) * from.width as f64 / n as f64;
             let y = (gy as f64 + 0.5) * from.height as f64 / n as f64;
             if let Some((u, v)) = k_to.project(&carry(k_from.ray(x, y), (x, y)))
@@ -397,6 +495,9 @@ mod tests {
     use crate::camera::{relative_rotation, rotation_from_yaw_pitch_roll};
     use proptest::prelude::*;
 
+    static EVERYWHERE: ContentGrid = ContentGrid::everywhere();
+    const ALL: (&ContentGrid, &ContentGrid) = (&EVERYWHERE, &EVERYWHERE);
+
     #[test]
     fn window_pairs_cover_the_window_once() {
         let pairs = window_pairs(6, 3);
@@ -456,7 +557,7 @@ mod tests {
     #[test]
     fn predicted_overlap_follows_the_views_geometry() {
         let a = ViewSpec::square(0.0, 0.0, 90.0, 64);
-        let overlap = |b: &ViewSpec| predicted_overlap(&a, b, &relative_rotation(&a, b), None, &[]);
+        let overlap = |b: &ViewSpec| predicted_overlap(&a, b, &relative_rotation(&a, b), None, &[], ALL);
         // Views of one place: the same view overlaps wholly, a quarter turn (90° field) not
         // at all, half of it about half.
         assert!(overlap(&a) > 0.99);
@@ -475,10 +576,67 @@ mod tests {
             })
             .collect();
         let forward = Vector3::new(0.0, 0.0, -1.0);
-        let towards = predicted_overlap(&a, &a, &Rotation3::identity(), Some(&forward), &samples);
+        let towards = predicted_overlap(&a, &a, &Rotation3::identity(), Some(&forward), &samples, ALL);
         assert!((0.2..0.3).contains(&towards), "{towards}");
         // The same step without samples counts the rotation only.
-        assert!(predicted_overlap(&a, &a, &Rotation3::identity(), Some(&forward), &[]) > 0.99);
+        assert!(predicted_overlap(&a, &a, &Rotation3::identity(), Some(&forward), &[], ALL) > 0.99);
+    }
+
+    /// A 64×64 view whose top half is a smooth sky-like gradient and bottom half a
+    /// checkerboard of 2-px squares.
+    fn sky_over_ground() -> image::RgbImage {
+        image::RgbImage::from_fn(64, 64, |x, y| {
+            if y < 32 {
+                let v = 180 + (y / 8) as u8;
+                image::Rgb([v - 40, v - 20, v])
+            } else if (x / 2 + y / 2) % 2 == 0 {
+                image::Rgb([40, 40, 40])
+            } else {
+                image::Rgb([200, 200, 200])
+            }
+        })
+    }
+
+    #[test]
+    fn content_grids_count_textured_cells_and_not_a_smooth_sky() {
+        let image = sky_over_ground();
+        assert_eq!(ContentGrid::of_image(&image, 0.02).share(), 0.5);
+        // No minimum: every cell, as without a grid.
+        assert_eq!(ContentGrid::of_image(&image, 0.0), ContentGrid::everywhere());
+        assert_eq!(ContentGrid::everywhere().share(), 1.0);
+        // A plain image has none; a minimum above the checkerboard's contrast leaves none.
+        let plain = image::RgbImage::from_pixel(64, 64, image::Rgb([90, 120, 30]));
+        assert_eq!(ContentGrid::of_image(&plain, 0.001).share(), 0.0);
+        assert_eq!(ContentGrid::of_image(&image, 0.5).share(), 0.0);
+        // A steep but smooth ramp (a sky towards the horizon) is no content either: each 4-px
+        // cell's luma spreads by 0.018 around its mean but not at all around its plane.
+        let ramp = image::RgbImage::from_fn(64, 64, |x, _| image::Rgb([(x * 4) as u8; 3]));
+        assert_eq!(ContentGrid::of_image(&ramp, 0.01).share(), 0.0);
+        // Images smaller than the grid still give one answer per cell.
+        let tiny = image::RgbImage::from_fn(8, 8, |x, _| image::Rgb([(x * 30) as u8, 0, 0]));
+        assert_eq!(ContentGrid::of_image(&tiny, 0.5).share(), 0.0);
+        assert_eq!(
+            ContentGrid::of_image(&tiny, 0.0001).share(),
+            0.0,
+            "one pixel a cell has no spread"
+        );
+    }
+
+    #[test]
+    fn predicted_overlap_counts_only_the_cells_that_hold_content() {
+        let a = ViewSpec::square(0.0, 0.0, 90.0, 64);
+        let sky = ContentGrid::of_image(&sky_over_ground(), 0.02);
+        let same = |content| predicted_overlap(&a, &a, &Rotation3::identity(), None, &[], content);
+        assert!(same(ALL) > 0.99);
+        // The same two views share only their ground: half of each view.
+        assert!((same((&sky, &sky)) - 0.5).abs() < 1e-9);
+        // The smaller of the two ways: b all content, a half sky.
+        assert!((same((&sky, &EVERYWHERE)) - 0.5).abs() < 1e-9);
+        // Looking 45° up, b sees a's sky half; a's ground lands below b's frame.
+        let up = ViewSpec::square(0.0, 45.0, 90.0, 64);
+        let looking_up = predicted_overlap(&a, &up, &relative_rotation(&a, &up), None, &[], (&sky, &EVERYWHERE));
+        let whole = predicted_overlap(&a, &up, &relative_rotation(&a, &up), None, &[], ALL);
+        assert!(whole > 0.35 && looking_up < 0.05, "{whole} {looking_up}");
     }
 
     #[test]
@@ -497,7 +655,7 @@ mod tests {
         let mut samples: Vec<DepthSample> = [8.0, 24.0].into_iter().map(|u| sample(u, 32.0, 1.0)).collect();
         samples.extend([36.0, 44.0, 52.0, 60.0].into_iter().map(|u| sample(u, 32.0, 100.0)));
         let right = Vector3::new(-0.5, 0.0, 0.0);
-        let shared = predicted_overlap(&a, &a, &Rotation3::identity(), Some(&right), &samples);
+        let shared = predicted_overlap(&a, &a, &Rotation3::identity(), Some(&right), &samples, ALL);
         // The near half's left half leaves b's view: three quarters of a's view stay in it.
         assert!((0.7..0.8).contains(&shared), "{shared}");
     }

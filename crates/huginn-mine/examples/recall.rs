@@ -4,6 +4,7 @@
 //! ```text
 //! cargo run --release --example recall -- street:3 room:3 loop:3 street:5 room:5 loop:5 \
 //!     street:7 room:7 loop:7 [--min-predicted-overlap 0.3] [--coarse-threshold 6] [--most-calls 8] [--threshold τ]
+//!     [--min-cell-contrast 0.01]
 //!     [--coarse-size 224] [--coarse-features 500] [--rescue-from 0.5] [--why]
 //! ```
 //!
@@ -117,6 +118,7 @@ fn main() -> Result<(), String> {
         match arg.as_str() {
             "--min-predicted-overlap" => config.prefilter.min_predicted_overlap = value(&arg)?,
             "--coarse-threshold" => config.prefilter.coarse_threshold = value(&arg)?,
+            "--min-cell-contrast" => config.prefilter.min_cell_contrast = value(&arg)?,
             "--most-calls" => config.prefilter.most_calls_per_frame_pair = value(&arg)? as usize,
             "--rescue-from" => config.refine.rescue_from_mu_share = value(&arg)?,
             "--threshold" => config.threshold = Some(value(&arg)?),

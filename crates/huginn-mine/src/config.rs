@@ -64,6 +64,15 @@ pub struct PrefilterConfig {
     /// the calls shared across a new frame's frame pairs; there 0.2 gives 0.81 and 0.4 0.80;
     /// 0.88 with each pixel's depth in the prediction, where 0.25 gives 0.87 and 0.35 0.86).
     pub min_predicted_overlap: f64,
+    /// Grid cells of a coarse view whose luma varies less than this (standard deviation, luma
+    /// in 0..1) hold nothing to share, and count as not overlapping in the predicted overlap
+    /// (`huginn_core::search::ContentGrid`): a clear sky lands in a view turned a little, but
+    /// is no content the two views share. 0 counts every cell. 0.01: on the synthetic scenes it
+    /// marks 99.9% of the sky's cells empty and 96.7% of the boxes' cells as content, and gives
+    /// the prefilter its best recall on the nine calibration scenes (replayed: 0.891 at 0.005
+    /// and 0.01, 0.886 at 0 and 0.02, 0.864 at 0.04; on nine held-out scenes 0.895, 0.884, 0.892
+    /// at 0.02 and 0.887 at 0.04).
+    pub min_cell_contrast: f64,
     /// Most full calls one frame pair may spend when the frame pairs of a new frame share
     /// their calls (and what earlier ones left unused).
     pub most_calls_per_frame_pair: usize,
@@ -79,6 +88,7 @@ impl Default for PrefilterConfig {
             coarse_features: 500,
             coarse_threshold: 6.0,
             min_predicted_overlap: 0.3,
+            min_cell_contrast: 0.01,
             most_calls_per_frame_pair: 8,
             carry_calls: 64,
         }
@@ -228,6 +238,12 @@ impl MineConfig {
                 p.min_predicted_overlap
             ));
         }
+        if !(0.0..=1.0).contains(&p.min_cell_contrast) {
+            return bad(format!(
+                "prefilter.min_cell_contrast {} must be in 0..=1",
+                p.min_cell_contrast
+            ));
+        }
         if !(0.0..=1.0).contains(&self.refine.rescue_from_mu_share) {
             return bad(format!(
                 "refine.rescue_from_mu_share {} must be in 0..=1",
@@ -306,6 +322,10 @@ mod tests {
             (
                 "[prefilter]\nmin_predicted_overlap = 1.5",
                 "prefilter.min_predicted_overlap 1.5",
+            ),
+            (
+                "[prefilter]\nmin_cell_contrast = -0.1",
+                "prefilter.min_cell_contrast -0.1",
             ),
         ] {
             std::fs::write(&path, text).unwrap();

@@ -562,6 +562,7 @@ impl Miner {
         let Some(coarse) = &mut self.coarse else {
             return Ok(None);
         };
+        let min_contrast = self.config.prefilter.min_cell_contrast;
         let combinations = search::all_combinations(self.coarse_specs.len());
         let views = combination_views(frames, (t, u), &self.coarse_specs, &combinations)?;
         let pairs: Vec<(&View, &View)> = views.iter().map(|(a, b)| (a, b)).collect();
@@ -579,6 +580,10 @@ impl Miner {
                             &pose.rotation,
                             pose.translation.as_ref(),
                             &e.depth_samples,
+                            (
+                                &search::ContentGrid::of_image(&a.image, min_contrast),
+                                &search::ContentGrid::of_image(&b.image, min_contrast),
+                            ),
                         ),
                     },
                     None => search::CoarseScore::default(),
