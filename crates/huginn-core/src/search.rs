@@ -172,9 +172,10 @@ pub const OVERLAP_GRID: usize = 16;
 /// counting it put combinations that share a sky and little else in the prefilter's first
 /// tier. On the nine 7-s calibration scenes the predicted overlap of the combinations the
 /// coarse pass matched ran a median 0.17 above the true one with every cell counted, 0.135
-/// with content only (occlusion, not modelled, is most of the rest), and the prefilter's
-/// recall rose from 0.886 to 0.891 (0.882 to 0.898 on nine held-out scenes) at the same
-/// calls. Around a plane rather than the mean: a sky brightens steeply towards the horizon,
+/// with content only (occlusion, which it does not model, hides only about 0.02 of a view
+/// pair's overlap in the seed-3 scenes: the rest is the coarse pose's own error), and the
+/// prefilter's recall rose from 0.886 to 0.891 (0.882 to 0.898 on nine held-out scenes) at
+/// the same calls. Around a plane rather than the mean: a sky brightens steeply towards the horizon,
 /// and by the plain standard deviation 5% of the synthetic scenes' sky cells held content at
 /// the contrast that kept 96% of the box cells.
 #[derive(Debug, Clone, PartialEq)]
