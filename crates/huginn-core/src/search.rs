@@ -175,9 +175,9 @@ pub const OVERLAP_GRID: usize = 16;
 /// with content only (occlusion, which it does not model, hides only about 0.02 of a view
 /// pair's overlap in the seed-3 scenes: the rest is the coarse pose's own error), and the
 /// prefilter's recall rose from 0.886 to 0.891 (0.882 to 0.898 on nine held-out scenes) at
-/// the same calls. Around a plane rather than the mean: a sky brightens steeply towards the horizon,
-/// and by the plain standard deviation 5% of the synthetic scenes' sky cells held content at
-/// the contrast that kept 96% of the box cells.
+/// the same calls. Around a plane rather than the mean: a sky brightens steeply towards the
+/// horizon, and by the plain standard deviation 5% of the synthetic scenes' sky cells held
+/// content at the contrast that kept 96% of the box cells.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ContentGrid {
     /// Row-major, `OVERLAP_GRID` a side; empty where every cell counts.

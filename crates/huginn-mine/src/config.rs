@@ -64,8 +64,8 @@ pub struct PrefilterConfig {
     /// the calls shared across a new frame's frame pairs; there 0.2 gives 0.81 and 0.4 0.80;
     /// 0.88 with each pixel's depth in the prediction, where 0.25 gives 0.87 and 0.35 0.86).
     pub min_predicted_overlap: f64,
-    /// Grid cells of a coarse view whose luma varies less than this (standard deviation, luma
-    /// in 0..1) hold nothing to share, and count as not overlapping in the predicted overlap
+    /// Grid cells of a coarse view whose luma varies less than this around its best plane (the
+    /// residual's standard deviation, luma in 0..1) hold nothing to share, and count as not overlapping in the predicted overlap
     /// (`huginn_core::search::ContentGrid`): a clear sky lands in a view turned a little, but
     /// is no content the two views share. 0 counts every cell. 0.01: on the synthetic scenes it
     /// marks 99.9% of the sky's cells empty and 96.7% of the boxes' cells as content, and gives

@@ -566,12 +566,23 @@ impl Miner {
         let combinations = search::all_combinations(self.coarse_specs.len());
         let views = combination_views(frames, (t, u), &self.coarse_specs, &combinations)?;
         let pairs: Vec<(&View, &View)> = views.iter().map(|(a, b)| (a, b)).collect();
+        // Each view's content grid once (4 views a frame), not once per combination it is in.
+        let mut content = [Vec::new(), Vec::new()];
+        for (grids, k) in content.iter_mut().zip([t, u]) {
+            for spec in &self.coarse_specs {
+                grids.push(search::ContentGrid::of_image(
+                    &frames.view(k, spec)?.image,
+                    min_contrast,
+                ));
+            }
+        }
         Ok(Some(
             coarse
                 .estimate_batch(&pairs)?
                 .iter()
                 .zip(&pairs)
-                .map(|(e, (a, b))| match e.pose {
+                .zip(&combinations)
+                .map(|((e, (a, b)), &(i, j))| match e.pose {
                     Some(pose) => search::CoarseScore {
                         matches: e.confidence,
                         predicted_overlap: search::predicted_overlap(
@@ -580,10 +591,7 @@ impl Miner {
                             &pose.rotation,
                             pose.translation.as_ref(),
                             &e.depth_samples,
-                            (
-                                &search::ContentGrid::of_image(&a.image, min_contrast),
-                                &search::ContentGrid::of_image(&b.image, min_contrast),
-                            ),
+                            (&content[0][i], &content[1][j]),
                         ),
                     },
                     None => search::CoarseScore::default(),
