@@ -10,11 +10,18 @@ use crate::model::NewVideo;
 use crate::{Outcome, StoreError};
 use huginn_core::lease::VideoState;
 use sqlx::{PgConnection, PgPool, Row};
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
 
 /// The coordinator's view of the store (see the module docs).
 #[derive(Debug, Clone)]
 pub struct Cluster {
     pool: PgPool,
+    /// Parameter sets by id, as JSON text. A parameter set is written once (by digest) and
+    /// never changed, so this never goes stale. Why keep them: every lease hands its job's
+    /// parameters to the worker, and turning a few kilobytes of JSONB back into text for
+    /// each leased row was about a third of Postgres's work per lease.
+    parameter_sets: Arc<Mutex<HashMap<i64, Arc<str>>>>,
 }
 
 /// What Submit did.
@@ -144,7 +151,53 @@ fn queue_entry(row: &sqlx::postgres::PgRow) -> Result<QueueEntry, StoreError> {
 
 impl Cluster {
     pub(crate) fn new(pool: PgPool) -> Self {
-        Self { pool }
+        Self {
+            pool,
+            parameter_sets: Arc::default(),
+        }
+    }
+
+    /// The JSON text of these parameter sets, from the cache, reading the ones it lacks in
+    /// one query on `conn`.
+    async fn parameter_sets_on(
+        &self,
+        conn: &mut PgConnection,
+        ids: impl IntoIterator<Item = i64>,
+    ) -> Result<HashMap<i64, Arc<str>>, StoreError> {
+        let mut found = HashMap::new();
+        let mut missing = Vec::new();
+        {
+            let cache = self
+                .parameter_sets
+                .lock()
+                .expect("the parameter-set cache is never poisoned");
+            for id in ids {
+                match cache.get(&id) {
+                    Some(json) => {
+                        found.insert(id, json.clone());
+                    }
+                    None if !missing.contains(&id) => missing.push(id),
+                    None => {}
+                }
+            }
+        }
+        if !missing.is_empty() {
+            let rows: Vec<(i64, String)> =
+                sqlx::query_as("SELECT id, parameters::text FROM parameter_sets WHERE id = ANY($1)")
+                    .bind(&missing)
+                    .fetch_all(&mut *conn)
+                    .await?;
+            let mut cache = self
+                .parameter_sets
+                .lock()
+                .expect("the parameter-set cache is never poisoned");
+            for (id, json) in rows {
+                let json: Arc<str> = json.into();
+                cache.insert(id, json.clone());
+                found.insert(id, json);
+            }
+        }
+        Ok(found)
     }
 
     /// Creates a job with its videos in one transaction, or returns the job an idempotency
@@ -215,7 +268,7 @@ impl Cluster {
             return Ok(Vec::new());
         }
         let mut conn = self.pool.acquire().await?;
-        Self::lease_on(&mut conn, requests).await
+        self.lease_on(&mut conn, requests).await
     }
 
     /// Ends attempts ([`Cluster::end_attempts`]), then records leases ([`Cluster::lease`]),
@@ -235,13 +288,17 @@ impl Cluster {
         }
         let mut tx = self.pool.begin().await?;
         let applied = Self::end_attempts_on(&mut tx, ends).await?;
-        let granted = Self::lease_on(&mut tx, requests).await?;
+        let granted = self.lease_on(&mut tx, requests).await?;
         tx.commit().await?;
         Ok((applied, granted))
     }
 
     /// The statement of [`Cluster::lease`], on a pooled connection or in a transaction.
-    async fn lease_on(conn: &mut PgConnection, requests: &[(String, String)]) -> Result<Vec<Granted>, StoreError> {
+    async fn lease_on(
+        &self,
+        conn: &mut PgConnection,
+        requests: &[(String, String)],
+    ) -> Result<Vec<Granted>, StoreError> {
         let ids: Vec<&str> = requests.iter().map(|(v, _)| v.as_str()).collect();
         let workers: Vec<&str> = requests.iter().map(|(_, w)| w.as_str()).collect();
         // One statement (data-modifying CTEs are atomic together): no BEGIN/COMMIT round
@@ -268,16 +325,29 @@ impl Cluster {
              ), opened AS (
                  INSERT INTO attempts (video_id, epoch, worker) SELECT id, current_epoch, worker FROM leased
              )
-             SELECT l.*, ps.parameters::text AS parameters, ps.id AS parameter_set_id
-             FROM leased l JOIN jobs j ON j.id = l.job_id JOIN parameter_sets ps ON ps.id = j.parameter_set_id",
+             SELECT l.*, j.parameter_set_id FROM leased l JOIN jobs j ON j.id = l.job_id",
         )
         .bind(&ids)
         .bind(&workers)
         .fetch_all(&mut *conn)
         .await?;
+        let set_ids: Vec<i64> = rows
+            .iter()
+            .map(|row| row.try_get("parameter_set_id"))
+            .collect::<Result<_, _>>()?;
+        let parameter_sets = self.parameter_sets_on(conn, set_ids.iter().copied()).await?;
         rows.iter()
-            .map(|row| {
+            .zip(set_ids)
+            .map(|(row, parameter_set_id)| {
                 let metadata: String = row.try_get("metadata")?;
+                // jobs.parameter_set_id references parameter_sets, which are never deleted.
+                let parameters = parameter_sets
+                    .get(&parameter_set_id)
+                    .ok_or_else(|| StoreError::InvalidRow {
+                        video_id: row.get("id"),
+                        row: "job".into(),
+                        problem: format!("parameter set {parameter_set_id} does not exist"),
+                    })?;
                 Ok(Granted {
                     video: NewVideo {
                         id: row.try_get("id")?,
@@ -294,8 +364,8 @@ impl Cluster {
                     job_id: row.try_get("job_id")?,
                     epoch: row.try_get("current_epoch")?,
                     attempts: row.try_get("attempts")?,
-                    parameters_json: row.try_get("parameters")?,
-                    parameter_set_id: row.try_get("parameter_set_id")?,
+                    parameters_json: parameters.to_string(),
+                    parameter_set_id,
                 })
             })
             .collect()
@@ -443,7 +513,7 @@ impl Cluster {
         limit: u32,
     ) -> Result<Vec<QueueEntry>, StoreError> {
         let sql = format!(
-            "{QUEUE_ENTRY_SELECT} WHERE ($3::bigint IS NULL OR v.job_id = $3) AND v.state IN ('queued', 'leased') AND v.id > $1
+            "{QUEUE_ENTRY_SELECT} WHERE ($3::bigint IS NULL OR v.job_id = $3) AND v.unfinished AND v.id > $1
              ORDER BY v.id LIMIT $2"
         );
         let rows = sqlx::query(sqlx::AssertSqlSafe(sql))

@@ -163,6 +163,11 @@ fn main() -> anyhow::Result<()> {
         .query("SELECT xact_commit FROM pg_stat_database WHERE datname = current_database()")
         .parse()
         .unwrap_or(0.0);
+    // Row updates that Postgres made heap-only (HOT: no index touched), per table.
+    let hot = db.query(
+        "SELECT string_agg(format('%s %s of %s', relname, n_tup_hot_upd, n_tup_upd), ', ' ORDER BY relname)
+         FROM pg_stat_user_tables WHERE relname IN ('videos', 'attempts')",
+    );
 
     // The peer: redis-benchmark calling a script of the same shape (the claim script, three
     // keys, on an empty queue) as many times, with as many clients, on the same machine.
@@ -218,6 +223,7 @@ fn main() -> anyhow::Result<()> {
             "; the coordinator's sessions had not all ended, so this may count too few"
         }
     );
+    println!("  postgres HOT updates (heap-only, no index entries): {hot}");
     println!(
         "  gRPC alone:      {ceiling:.0} no-op calls/s (health checks, same clients) = at most {:.0} cycles/s, {:.3} of redis-benchmark: the ceiling any coordinator behind {} unary RPC(s) per cycle has on this machine",
         ceiling * cycles as f64 / calls_made as f64,

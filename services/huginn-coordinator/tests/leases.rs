@@ -207,6 +207,46 @@ async fn a_lease_carries_the_video_its_epoch_and_the_job_parameters() {
 }
 
 #[tokio::test]
+async fn every_lease_carries_its_own_jobs_parameters() {
+    // The coordinator keeps parameter sets it has read: a job submitted after that cache is
+    // warm, with other parameters, must still hand out its own, in a batch or alone.
+    let mut c = cluster().await;
+    let submit = |key: &str, ids: &[&str], rate: f64| pb::SubmitRequest {
+        idempotency_key: key.into(),
+        videos: ids
+            .iter()
+            .map(|id| pb::VideoSpec {
+                id: (*id).into(),
+                source_uri: format!("file:///videos/{id}.mp4"),
+                ..Default::default()
+            })
+            .collect(),
+        parameters_json: format!(r#"{{"rate_fps": {rate}}}"#),
+        priority: 0,
+    };
+    c.jobs.submit(submit("slow", &["s1", "s2"], 1.5)).await.unwrap();
+    let first = c.lease("w1").await.unwrap();
+    assert!(first.parameters_json.contains("1.5"), "{}", first.parameters_json);
+    c.jobs.submit(submit("fast", &["f1"], 4.5)).await.unwrap();
+    let mut seen = Vec::new();
+    for worker in ["w2", "w3"] {
+        let a = c.lease(worker).await.unwrap();
+        seen.push((a.video_id.clone(), a.parameters_json.clone()));
+    }
+    seen.sort();
+    assert_eq!(seen[0].0, "f1");
+    assert!(seen[0].1.contains("4.5"), "{}", seen[0].1);
+    assert_eq!(seen[1].0, "s2");
+    assert!(seen[1].1.contains("1.5"), "{}", seen[1].1);
+    // And a completion that leases the next video carries that video's job's parameters.
+    c.submit("third", &["t1"]).await;
+    let next = c.complete_and_lease(&first, "w1").await.unwrap().unwrap();
+    assert_eq!(next.video_id, "t1");
+    assert_eq!(next.parameters_json, r#"{"rate_fps": 1.0}"#);
+    c.stop().await;
+}
+
+#[tokio::test]
 async fn an_expired_lease_is_requeued_and_its_holder_fenced_out() {
     let mut c = cluster().await;
     c.submit("k", &["v1"]).await;
