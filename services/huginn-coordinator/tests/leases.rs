@@ -59,6 +59,10 @@ impl Cluster {
     }
 
     async fn submit(&mut self, key: &str, ids: &[&str]) -> pb::SubmitResponse {
+        self.submit_with(key, ids, r#"{"rate_fps": 1.0}"#).await
+    }
+
+    async fn submit_with(&mut self, key: &str, ids: &[&str], parameters_json: &str) -> pb::SubmitResponse {
         self.jobs
             .submit(pb::SubmitRequest {
                 idempotency_key: key.into(),
@@ -70,7 +74,7 @@ impl Cluster {
                         ..Default::default()
                     })
                     .collect(),
-                parameters_json: r#"{"rate_fps": 1.0}"#.into(),
+                parameters_json: parameters_json.into(),
                 priority: 0,
             })
             .await
@@ -209,25 +213,12 @@ async fn a_lease_carries_the_video_its_epoch_and_the_job_parameters() {
 #[tokio::test]
 async fn every_lease_carries_its_own_jobs_parameters() {
     // The coordinator keeps parameter sets it has read: a job submitted after that cache is
-    // warm, with other parameters, must still hand out its own, in a batch or alone.
+    // warm, with other parameters, must still hand out its own.
     let mut c = cluster().await;
-    let submit = |key: &str, ids: &[&str], rate: f64| pb::SubmitRequest {
-        idempotency_key: key.into(),
-        videos: ids
-            .iter()
-            .map(|id| pb::VideoSpec {
-                id: (*id).into(),
-                source_uri: format!("file:///videos/{id}.mp4"),
-                ..Default::default()
-            })
-            .collect(),
-        parameters_json: format!(r#"{{"rate_fps": {rate}}}"#),
-        priority: 0,
-    };
-    c.jobs.submit(submit("slow", &["s1", "s2"], 1.5)).await.unwrap();
+    c.submit_with("slow", &["s1", "s2"], r#"{"rate_fps": 1.5}"#).await;
     let first = c.lease("w1").await.unwrap();
     assert!(first.parameters_json.contains("1.5"), "{}", first.parameters_json);
-    c.jobs.submit(submit("fast", &["f1"], 4.5)).await.unwrap();
+    c.submit_with("fast", &["f1"], r#"{"rate_fps": 4.5}"#).await;
     let mut seen = Vec::new();
     for worker in ["w2", "w3"] {
         let a = c.lease(worker).await.unwrap();
