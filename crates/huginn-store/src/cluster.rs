@@ -19,8 +19,9 @@ pub struct Cluster {
     pool: PgPool,
     /// Parameter sets by id, as JSON text. A parameter set is written once (by digest) and
     /// never changed, so this never goes stale. Why keep them: every lease hands its job's
-    /// parameters to the worker, and turning a few kilobytes of JSONB back into text for
-    /// each leased row was about a third of Postgres's work per lease.
+    /// parameters (the whole mining config `huginn submit` sends) to the worker, and turning
+    /// the JSONB back into text for each leased row cost 58 µs a row for a 3 KB set here,
+    /// where a whole lease-and-complete cycle costs Postgres about 150 µs.
     parameter_sets: Arc<Mutex<HashMap<i64, Arc<str>>>>,
 }
 
