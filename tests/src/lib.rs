@@ -284,6 +284,84 @@ pub fn cpu_seconds(pid: u32) -> f64 {
     ticks / 100.0
 }
 
+/// A TCP relay on 127.0.0.1 that holds every chunk of bytes for `one_way` before passing it
+/// on, in either direction: a server across a network, for benchmarks on one machine (this
+/// one has no `tc netem`). Threads, not timers, because tokio's timers tick in whole
+/// milliseconds and a network's round trips are fractions of one. Runs until the process ends.
+pub struct DelayProxy {
+    pub port: u16,
+}
+
+impl DelayProxy {
+    pub fn start(upstream: &str, one_way: Duration) -> Self {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("a port for the delay proxy");
+        let port = listener.local_addr().expect("its address").port();
+        let upstream = upstream.to_owned();
+        std::thread::spawn(move || {
+            for client in listener.incoming() {
+                let Ok(client) = client else { continue };
+                let Ok(server) = std::net::TcpStream::connect(&upstream) else {
+                    continue;
+                };
+                let _ = (client.set_nodelay(true), server.set_nodelay(true));
+                if let (Ok(c), Ok(s)) = (client.try_clone(), server.try_clone()) {
+                    delayed_relay(c, s, one_way);
+                    delayed_relay(server, client, one_way);
+                }
+            }
+        });
+        Self { port }
+    }
+}
+
+/// Copies `from` to `to`, each chunk `delay` after it was read, in order.
+fn delayed_relay(mut from: std::net::TcpStream, mut to: std::net::TcpStream, delay: Duration) {
+    use std::io::{Read, Write};
+    let (tx, rx) = std::sync::mpsc::channel::<(std::time::Instant, Vec<u8>)>();
+    std::thread::spawn(move || {
+        let mut buf = vec![0u8; 64 * 1024];
+        while let Ok(n @ 1..) = from.read(&mut buf) {
+            if tx.send((std::time::Instant::now() + delay, buf[..n].to_vec())).is_err() {
+                break;
+            }
+        }
+    });
+    std::thread::spawn(move || {
+        for (due, bytes) in rx {
+            let now = std::time::Instant::now();
+            if due > now {
+                std::thread::sleep(due - now);
+            }
+            if to.write_all(&bytes).is_err() {
+                break;
+            }
+        }
+        let _ = to.shutdown(std::net::Shutdown::Write);
+    });
+}
+
+/// Seconds the whole machine's cores have spent busy and idle (I/O wait counts as idle), from
+/// the first line of /proc/stat; zeros where unknown. Busy includes the kernel's interrupt
+/// work, which no process's own figures show.
+pub fn machine_cpu_seconds() -> (f64, f64) {
+    let stat = std::fs::read_to_string("/proc/stat").unwrap_or_default();
+    let ticks: Vec<f64> = stat
+        .lines()
+        .next()
+        .unwrap_or_default()
+        .split_whitespace()
+        .skip(1)
+        .take(8)
+        .filter_map(|v| v.parse().ok())
+        .collect();
+    if ticks.len() < 8 {
+        return (0.0, 0.0);
+    }
+    let idle = ticks[3] + ticks[4];
+    let busy: f64 = ticks.iter().sum::<f64>() - idle;
+    (busy / 100.0, idle / 100.0)
+}
+
 /// Peak resident memory (VmHWM) of a process so far, in MiB, from /proc; 0 where unknown.
 pub fn peak_rss_mib(pid: u32) -> f64 {
     std::fs::read_to_string(format!("/proc/{pid}/status"))

@@ -9,9 +9,10 @@
 use crate::model::NewVideo;
 use crate::{Outcome, StoreError};
 use huginn_core::lease::VideoState;
+use sqlx::postgres::PgRow;
 use sqlx::{PgConnection, PgPool, Row};
 use std::collections::HashMap;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, LazyLock, Mutex};
 
 /// The coordinator's view of the store (see the module docs).
 #[derive(Debug, Clone)]
@@ -150,6 +151,121 @@ fn queue_entry(row: &sqlx::postgres::PgRow) -> Result<QueueEntry, StoreError> {
     })
 }
 
+/// The CTEs that record leases, named `wanted`, `leased`, `superseded` and `opened`, reading
+/// (id, worker) rows from a CTE named `requested`; `leased` returns the leased videos' rows.
+/// Sorted ids take row locks in one order, so concurrent batches cannot deadlock. The CTEs
+/// all see one snapshot, so closing the previous holder's attempt and opening the new one
+/// touch different rows.
+const LEASE_CTES: &str = "wanted AS (
+         SELECT DISTINCT ON (r.id) r.id, r.worker FROM requested r ORDER BY r.id
+     ), leased AS (
+         UPDATE videos v SET current_epoch = v.current_epoch + 1, attempts = v.attempts + 1,
+                state = 'leased', updated_at = now()
+         FROM wanted w
+         WHERE v.id = w.id AND v.state IN ('queued', 'leased')
+         RETURNING v.id, w.worker, v.job_id, v.current_epoch, v.attempts, v.source_uri, v.title, v.duration_s,
+                   v.category, v.width, v.height, v.fps, v.metadata::text AS metadata, v.projection
+     ), superseded AS (
+         -- Whoever held these videos before has lost them.
+         UPDATE attempts a SET outcome = 'lost', ended_at = now(),
+                error = coalesce(a.error, 'the video was leased again')
+         FROM leased l
+         WHERE a.video_id = l.id AND a.epoch < l.current_epoch AND a.outcome = 'running' AND l.attempts > 1
+     ), opened AS (
+         INSERT INTO attempts (video_id, epoch, worker) SELECT id, current_epoch, worker FROM leased
+     )";
+
+/// The CTEs that end attempts, named `ends`, `applied` and `closed`, reading ids, epochs,
+/// outcomes, errors and next states from five parameters starting at `$first`; `applied`
+/// returns the ends that applied. The attempt row is closed only where the video's update
+/// applied, i.e. while the epoch is still current.
+fn end_ctes(first: usize) -> String {
+    let p = |k: usize| format!("${}", first + k);
+    format!(
+        "ends AS (
+             SELECT DISTINCT ON (id) * FROM UNNEST({}::text[], {}::bigint[], {}::text[], {}::text[], {}::text[])
+                 AS u(id, epoch, outcome, error, next)
+             ORDER BY id
+         ), applied AS (
+             UPDATE videos v SET state = e.next,
+                    attempts = CASE WHEN e.outcome = 'released' THEN greatest(v.attempts - 1, 0) ELSE v.attempts END,
+                    last_error = coalesce(e.error, v.last_error), updated_at = now()
+             FROM ends e
+             WHERE v.id = e.id AND v.current_epoch = e.epoch AND v.state = 'leased'
+             RETURNING e.id, e.epoch, e.outcome, e.error
+         ), closed AS (
+             UPDATE attempts a SET outcome = x.outcome, error = coalesce(x.error, a.error), ended_at = now()
+             FROM applied x
+             WHERE a.video_id = x.id AND a.epoch = x.epoch AND a.outcome = 'running'
+         )",
+        p(0),
+        p(1),
+        p(2),
+        p(3),
+        p(4)
+    )
+}
+
+/// The lease requests of [`LEASE_CTES`] from the binds $1 (video ids) and $2 (worker ids).
+const REQUESTED: &str = "requested AS (SELECT * FROM UNNEST($1::text[], $2::text[]) AS u(id, worker))";
+
+/// [`REQUESTED`] less the videos that [`end_ctes`]' `ends` names.
+const REQUESTED_UNLESS_ENDED: &str = "requested AS (
+         SELECT * FROM UNNEST($1::text[], $2::text[]) AS u(id, worker) WHERE u.id NOT IN (SELECT id FROM ends)
+     )";
+
+/// Records leases ([`Cluster::lease`]).
+static LEASE_SQL: LazyLock<String> = LazyLock::new(|| {
+    format!(
+        "WITH {REQUESTED}, {LEASE_CTES} SELECT l.*, j.parameter_set_id FROM leased l JOIN jobs j ON j.id = l.job_id"
+    )
+});
+
+/// Ends attempts ([`Cluster::end_attempts`]).
+static END_SQL: LazyLock<String> = LazyLock::new(|| format!("WITH {} SELECT count(*) FROM applied", end_ctes(1)));
+
+/// Ends attempts and records leases ([`Cluster::end_attempts_and_lease`]): the lease requests
+/// are $1 and $2, the ends $3 to $7. A video the statement ends is not also leased by it (in
+/// one statement, two updates of one row would leave only one standing, which one unsaid).
+/// Redis should never ask for that, having forgotten every video it completes (only a
+/// reconcile between the two steps could put one back); such a claim is dropped like any
+/// the store refuses. One row always comes back, carrying the count of
+/// ends applied, with no lease in it when none was granted.
+static END_AND_LEASE_SQL: LazyLock<String> = LazyLock::new(|| {
+    format!(
+        "WITH {}, {REQUESTED_UNLESS_ENDED}, {LEASE_CTES}
+         SELECT c.ended, g.* FROM (SELECT count(*) AS ended FROM applied) c
+         LEFT JOIN (SELECT l.*, j.parameter_set_id FROM leased l JOIN jobs j ON j.id = l.job_id) g ON true",
+        end_ctes(3)
+    )
+});
+
+/// The binds of [`LEASE_CTES`]: video ids and worker ids.
+fn lease_binds(requests: &[(String, String)]) -> (Vec<&str>, Vec<&str>) {
+    requests.iter().map(|(v, w)| (v.as_str(), w.as_str())).unzip()
+}
+
+/// The binds of [`end_ctes`], one array per column.
+struct EndBinds<'a> {
+    ids: Vec<&'a str>,
+    epochs: Vec<i64>,
+    outcomes: Vec<&'a str>,
+    errors: Vec<Option<&'a str>>,
+    next: Vec<&'a str>,
+}
+
+impl<'a> EndBinds<'a> {
+    fn of(ends: &'a [AttemptEnd]) -> Self {
+        Self {
+            ids: ends.iter().map(|e| e.video_id.as_str()).collect(),
+            epochs: ends.iter().map(|e| e.epoch).collect(),
+            outcomes: ends.iter().map(|e| e.outcome.as_str()).collect(),
+            errors: ends.iter().map(|e| e.error.as_deref()).collect(),
+            next: ends.iter().map(|e| e.next.as_str()).collect(),
+        }
+    }
+}
+
 impl Cluster {
     pub(crate) fn new(pool: PgPool) -> Self {
         Self {
@@ -272,10 +388,10 @@ impl Cluster {
         self.lease_on(&mut conn, requests).await
     }
 
-    /// Ends attempts ([`Cluster::end_attempts`]), then records leases ([`Cluster::lease`]),
-    /// in one transaction: one commit, so one WAL flush, for a worker that completes a video
-    /// and leases its next one. Both or neither apply. With only one kind, its one statement
-    /// commits alone (no BEGIN and COMMIT round trips).
+    /// Ends attempts ([`Cluster::end_attempts`]) and records leases ([`Cluster::lease`]) in
+    /// one statement: one commit, so one WAL flush, for a worker that completes a video and
+    /// leases its next one, and one round trip for the batch (no BEGIN and COMMIT). Both or
+    /// neither apply. Returns how many ends applied, and the leases granted.
     pub async fn end_attempts_and_lease(
         &self,
         ends: &[AttemptEnd],
@@ -287,11 +403,31 @@ impl Cluster {
         if ends.is_empty() {
             return Ok((0, self.lease(requests).await?));
         }
-        let mut tx = self.pool.begin().await?;
-        let applied = Self::end_attempts_on(&mut tx, ends).await?;
-        let granted = self.lease_on(&mut tx, requests).await?;
-        tx.commit().await?;
-        Ok((applied, granted))
+        let mut conn = self.pool.acquire().await?;
+        let (ids, workers) = lease_binds(requests);
+        let end = EndBinds::of(ends);
+        let rows = sqlx::query(sqlx::AssertSqlSafe(END_AND_LEASE_SQL.as_str()))
+            .bind(&ids)
+            .bind(&workers)
+            .bind(&end.ids)
+            .bind(&end.epochs)
+            .bind(&end.outcomes)
+            .bind(&end.errors)
+            .bind(&end.next)
+            .fetch_all(&mut *conn)
+            .await?;
+        let ended: i64 = match rows.first() {
+            Some(row) => row.try_get("ended")?,
+            None => 0,
+        };
+        let mut leased = Vec::with_capacity(rows.len());
+        for row in rows {
+            if row.try_get::<Option<String>, _>("id")?.is_some() {
+                leased.push(row);
+            }
+        }
+        let granted = self.granted_from(&mut conn, &leased).await?;
+        Ok((ended.max(0) as u64, granted))
     }
 
     /// The statement of [`Cluster::lease`], on a pooled connection or in a transaction.
@@ -300,38 +436,20 @@ impl Cluster {
         conn: &mut PgConnection,
         requests: &[(String, String)],
     ) -> Result<Vec<Granted>, StoreError> {
-        let ids: Vec<&str> = requests.iter().map(|(v, _)| v.as_str()).collect();
-        let workers: Vec<&str> = requests.iter().map(|(_, w)| w.as_str()).collect();
+        let (ids, workers) = lease_binds(requests);
         // One statement (data-modifying CTEs are atomic together): no BEGIN/COMMIT round
-        // trips, one parse and plan per batch. Sorted ids take row locks in one order, so
-        // concurrent batches cannot deadlock. The CTEs all see one snapshot, so closing the
-        // previous holder's attempt and opening the new one touch different rows.
-        let rows = sqlx::query(
-            "WITH wanted AS (
-                 SELECT DISTINCT ON (u.id) u.id, u.worker FROM UNNEST($1::text[], $2::text[]) AS u(id, worker)
-                 ORDER BY u.id
-             ), leased AS (
-                 UPDATE videos v SET current_epoch = v.current_epoch + 1, attempts = v.attempts + 1,
-                        state = 'leased', updated_at = now()
-                 FROM wanted w
-                 WHERE v.id = w.id AND v.state IN ('queued', 'leased')
-                 RETURNING v.id, w.worker, v.job_id, v.current_epoch, v.attempts, v.source_uri, v.title, v.duration_s,
-                           v.category, v.width, v.height, v.fps, v.metadata::text AS metadata, v.projection
-             ), superseded AS (
-                 -- Whoever held these videos before has lost them.
-                 UPDATE attempts a SET outcome = 'lost', ended_at = now(),
-                        error = coalesce(a.error, 'the video was leased again')
-                 FROM leased l
-                 WHERE a.video_id = l.id AND a.epoch < l.current_epoch AND a.outcome = 'running' AND l.attempts > 1
-             ), opened AS (
-                 INSERT INTO attempts (video_id, epoch, worker) SELECT id, current_epoch, worker FROM leased
-             )
-             SELECT l.*, j.parameter_set_id FROM leased l JOIN jobs j ON j.id = l.job_id",
-        )
-        .bind(&ids)
-        .bind(&workers)
-        .fetch_all(&mut *conn)
-        .await?;
+        // trips, one parse and plan per batch.
+        let rows = sqlx::query(sqlx::AssertSqlSafe(LEASE_SQL.as_str()))
+            .bind(&ids)
+            .bind(&workers)
+            .fetch_all(&mut *conn)
+            .await?;
+        self.granted_from(conn, &rows).await
+    }
+
+    /// The leases that rows of [`LEASE_CTES`]' `leased`, with their job's parameter set id,
+    /// describe.
+    async fn granted_from(&self, conn: &mut PgConnection, rows: &[PgRow]) -> Result<Vec<Granted>, StoreError> {
         let set_ids: Vec<i64> = rows
             .iter()
             .map(|row| row.try_get("parameter_set_id"))
@@ -385,39 +503,16 @@ impl Cluster {
 
     /// The statement of [`Cluster::end_attempts`], on a pooled connection or in a transaction.
     async fn end_attempts_on(conn: &mut PgConnection, ends: &[AttemptEnd]) -> Result<u64, StoreError> {
-        let ids: Vec<&str> = ends.iter().map(|e| e.video_id.as_str()).collect();
-        let epochs: Vec<i64> = ends.iter().map(|e| e.epoch).collect();
-        let outcomes: Vec<&str> = ends.iter().map(|e| e.outcome.as_str()).collect();
-        let errors: Vec<Option<&str>> = ends.iter().map(|e| e.error.as_deref()).collect();
-        let next: Vec<&str> = ends.iter().map(|e| e.next.as_str()).collect();
-        // One statement, as for leases. The attempt row is closed only where the video's
-        // update applied, i.e. while the epoch is still current.
-        let applied = sqlx::query(
-            "WITH ends AS (
-                 SELECT DISTINCT ON (id) * FROM UNNEST($1::text[], $2::bigint[], $3::text[], $4::text[], $5::text[])
-                     AS u(id, epoch, outcome, error, next)
-                 ORDER BY id
-             ), applied AS (
-                 UPDATE videos v SET state = e.next,
-                        attempts = CASE WHEN e.outcome = 'released' THEN greatest(v.attempts - 1, 0) ELSE v.attempts END,
-                        last_error = coalesce(e.error, v.last_error), updated_at = now()
-                 FROM ends e
-                 WHERE v.id = e.id AND v.current_epoch = e.epoch AND v.state = 'leased'
-                 RETURNING e.id, e.epoch, e.outcome, e.error
-             ), closed AS (
-                 UPDATE attempts a SET outcome = x.outcome, error = coalesce(x.error, a.error), ended_at = now()
-                 FROM applied x
-                 WHERE a.video_id = x.id AND a.epoch = x.epoch AND a.outcome = 'running'
-             )
-             SELECT count(*) FROM applied",
-        )
-        .bind(&ids)
-        .bind(&epochs)
-        .bind(&outcomes)
-        .bind(&errors)
-        .bind(&next)
-        .fetch_one(&mut *conn)
-        .await?;
+        let end = EndBinds::of(ends);
+        // One statement, as for leases.
+        let applied = sqlx::query(sqlx::AssertSqlSafe(END_SQL.as_str()))
+            .bind(&end.ids)
+            .bind(&end.epochs)
+            .bind(&end.outcomes)
+            .bind(&end.errors)
+            .bind(&end.next)
+            .fetch_one(&mut *conn)
+            .await?;
         let n: i64 = applied.try_get(0)?;
         Ok(n.max(0) as u64)
     }

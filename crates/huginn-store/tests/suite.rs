@@ -499,6 +499,71 @@ async fn the_analyst_views_answer_in_the_papers_terms(t: &TestStore) {
     assert_eq!(total_pairs, vec![Some(14.0)]);
 }
 
+/// The coordinator's batched statements (Postgres only): one statement ends some attempts
+/// and records new leases; an end with a stale epoch changes nothing, and a video the same
+/// statement ends is never also leased by it.
+async fn completing_and_leasing_in_one_statement(t: &TestStore) {
+    use huginn_core::lease::VideoState;
+    use huginn_store::cluster::AttemptEnd;
+    let s = &t.store;
+    job_with_videos(s, 3).await;
+    let cluster = s.cluster().unwrap();
+    let req = |v: &str, w: &str| (v.to_string(), w.to_string());
+    let first = cluster.lease(&[req("v0", "w1"), req("v1", "w2")]).await.unwrap();
+    assert_eq!(first.iter().map(|g| g.epoch).collect::<Vec<_>>(), vec![1, 1]);
+    let end = |v: &str, epoch| AttemptEnd {
+        video_id: v.into(),
+        epoch,
+        outcome: Outcome::Completed,
+        error: None,
+        next: VideoState::Done,
+    };
+    let (applied, granted) = cluster
+        .end_attempts_and_lease(&[end("v0", 1), end("v1", 7)], &[req("v2", "w1"), req("v0", "w3")])
+        .await
+        .unwrap();
+    assert_eq!(applied, 1, "v1's end has a stale epoch");
+    let leased: Vec<(&str, i64)> = granted.iter().map(|g| (g.video.id.as_str(), g.epoch)).collect();
+    assert_eq!(
+        leased,
+        vec![("v2", 1)],
+        "v0 is ended by this statement, so not leased by it"
+    );
+    let states = |v: &'static str| async move {
+        let row = s.video(v).await.unwrap();
+        (row.state, row.attempts)
+    };
+    assert_eq!(states("v0").await, ("done".to_string(), 1));
+    assert_eq!(states("v1").await, ("leased".to_string(), 1));
+    assert_eq!(states("v2").await, ("leased".to_string(), 1));
+    let (_, name) = t.cleanup.clone().unwrap();
+    let pool = sqlx::PgPool::connect(&format!("{}/{name}", postgres_server()))
+        .await
+        .unwrap();
+    let attempts: Vec<(String, i64, String, String)> =
+        sqlx::query_as("SELECT video_id, epoch, worker, outcome FROM attempts ORDER BY video_id, epoch")
+            .fetch_all(&pool)
+            .await
+            .unwrap();
+    let expected = [
+        ("v0", 1, "w1", "completed"),
+        ("v1", 1, "w2", "running"),
+        ("v2", 1, "w1", "running"),
+    ];
+    assert_eq!(
+        attempts,
+        expected.map(|(v, e, w, o)| (v.to_string(), e, w.to_string(), o.to_string()))
+    );
+    // Nothing to lease (v0 is done): the end still applies and the answer holds no lease.
+    let (applied, granted) = cluster
+        .end_attempts_and_lease(&[end("v2", 1)], &[req("v0", "w1")])
+        .await
+        .unwrap();
+    assert_eq!((applied, granted.len()), (1, 0));
+    assert_eq!(states("v2").await, ("done".to_string(), 1));
+    pool.close().await;
+}
+
 macro_rules! suite {
     ($backend:ident: $($case:ident),* $(,)?) => {
         mod $backend {
@@ -534,3 +599,9 @@ both_backends!(
     attempts_record_how_each_lease_ended,
     the_analyst_views_answer_in_the_papers_terms,
 );
+
+/// The cases only Postgres runs (SQLite has no cluster).
+mod postgres_only {
+    use super::*;
+    suite!(postgres: completing_and_leasing_in_one_statement);
+}

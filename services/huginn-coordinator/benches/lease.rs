@@ -4,33 +4,62 @@
 //! number of bare EVALSHA calls by `redis-benchmark` in the same run, their ratio, Postgres
 //! transactions per cycle and the coordinator's peak memory.
 //!
-//! `cargo bench -p huginn-coordinator --bench lease [-- VIDEOS WORKERS] [--two-calls]`
+//! `cargo bench -p huginn-coordinator --bench lease [-- VIDEOS WORKERS] [--two-calls] [--postgres-rtt-ms R]`
 //!
 //! Each simulated worker completes a video and leases its next in one call
 //! (`CompleteRequest.next`), as the worker does; `--two-calls` makes them separate calls.
 
 use huginn_proto::v1 as pb;
-use huginn_tests::{PostgresDatabase, RedisServer, cpu_seconds, cpu_seconds_of, start};
+use huginn_tests::{
+    DelayProxy, PostgresDatabase, RedisServer, cpu_seconds, cpu_seconds_of, machine_cpu_seconds, start,
+};
 use pb::jobs_client::JobsClient;
 use pb::work_client::WorkClient;
 use std::process::Command;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 use tonic::transport::Channel;
 
 fn main() -> anyhow::Result<()> {
-    let args: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
-    let videos: usize = args.first().and_then(|a| a.parse().ok()).unwrap_or(10_000);
-    let workers: usize = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(64);
+    let mut positional = Vec::new();
     // `--two-calls`: Lease and Complete as separate calls, as before Complete could lease the next.
-    let two_calls = std::env::args().any(|a| a == "--two-calls");
+    let mut two_calls = false;
+    // `--postgres-rtt-ms R`: the coordinator reaches Postgres through a relay that adds R ms
+    // to every round trip, as a Postgres on another machine would.
+    let mut postgres_rtt_ms = 0.0f64;
+    let mut args = std::env::args().skip(1);
+    while let Some(arg) = args.next() {
+        match arg.as_str() {
+            "--two-calls" => two_calls = true,
+            "--postgres-rtt-ms" => {
+                let value = args.next().unwrap_or_default();
+                postgres_rtt_ms = value
+                    .parse()
+                    .ok()
+                    .filter(|r: &f64| r.is_finite() && *r >= 0.0)
+                    .ok_or_else(|| anyhow::anyhow!("--postgres-rtt-ms {value:?}: expected milliseconds, 0 or more"))?;
+            }
+            "--bench" => {}
+            other if other.starts_with('-') => anyhow::bail!("{other}: unknown flag"),
+            other => positional.push(other.parse::<usize>().map_err(|e| anyhow::anyhow!("{other}: {e}"))?),
+        }
+    }
+    let videos = positional.first().copied().unwrap_or(10_000);
+    let workers = positional.get(1).copied().unwrap_or(64);
     let redis = RedisServer::start();
     let db = PostgresDatabase::create("bench");
+    let mut database_url = db.url();
+    if postgres_rtt_ms > 0.0 {
+        let server = huginn_tests::postgres_server();
+        let host_port = server.rsplit('@').next().unwrap_or("127.0.0.1:5432").to_owned();
+        let proxy = DelayProxy::start(&host_port, Duration::from_secs_f64(postgres_rtt_ms / 2000.0));
+        database_url = database_url.replacen(&host_port, &format!("127.0.0.1:{}", proxy.port), 1);
+    }
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_huginn-coordinator"));
     cmd.args([
         "--listen",
         "127.0.0.1:0",
         "--database-url",
-        &db.url(),
+        &database_url,
         "--redis-url",
         &redis.url(),
     ])
@@ -69,6 +98,7 @@ fn main() -> anyhow::Result<()> {
             channels.push(Channel::from_shared(url.clone())?.connect().await?);
         }
         let before = cpu_split(pid, redis_pid);
+        let machine_before = machine_cpu_seconds();
         let started = Instant::now();
         let mut tasks = Vec::new();
         for w in 0..workers {
@@ -110,7 +140,10 @@ fn main() -> anyhow::Result<()> {
             cycles += t.await??;
         }
         let after = cpu_split(pid, redis_pid);
-        let used: Vec<f64> = after.iter().zip(&before).map(|(a, b)| a - b).collect();
+        let machine_after = machine_cpu_seconds();
+        let mut used: Vec<f64> = after.iter().zip(&before).map(|(a, b)| a - b).collect();
+        used.push(machine_after.0 - machine_before.0);
+        used.push(machine_after.1 - machine_before.1);
         let elapsed = started.elapsed();
 
         // The ceiling gRPC alone sets on this machine: the same clients making as many calls
@@ -203,7 +236,12 @@ fn main() -> anyhow::Result<()> {
         "Complete with the next lease"
     };
     println!(
-        "lease-and-complete over gRPC: {videos} videos, {workers} simulated workers, 1 coordinator process, {per_cycle} per cycle"
+        "lease-and-complete over gRPC: {videos} videos, {workers} simulated workers, 1 coordinator process, {per_cycle} per cycle{}",
+        if postgres_rtt_ms > 0.0 {
+            format!(", Postgres {postgres_rtt_ms} ms away (a relay in this process adds it to each round trip)")
+        } else {
+            String::new()
+        }
     );
     println!(
         "  huginn:          {cycles} cycles in {:.2} s = {rate:.0} cycles/s ({done} videos done)",
@@ -238,6 +276,12 @@ fn main() -> anyhow::Result<()> {
         cpu[2],
         cpu[3],
         2.0 * elapsed.as_secs_f64()
+    );
+    println!(
+        "  the machine's cores: busy {:.2} s, idle {:.2} s ({:.0}% busy; busy also counts the kernel's network work)",
+        cpu[4],
+        cpu[5],
+        100.0 * cpu[4] / (cpu[4] + cpu[5]).max(1e-9)
     );
     Ok(())
 }

@@ -7,7 +7,7 @@
 //! * Complete, Fail, Release: the holder check in Redis first (it decides, atomically, who
 //!   holds the lease), then Postgres. If the coordinator dies in between, Postgres still
 //!   says leased and reconcile queues the video again: work may be repeated, never lost.
-//!   Concurrent Completes go as one batch (one script checks every holder, one transaction
+//!   Concurrent Completes go as one batch (one script checks every holder, one statement
 //!   records them), each answered by its own lease's outcome.
 
 use crate::batch::Batcher;
@@ -114,7 +114,7 @@ impl Coordinator {
             })
         };
         // Completions take every step in one batch: one complete script, one claim script for
-        // the next videos asked for, and one Postgres transaction for every Complete that
+        // the next videos asked for, and one Postgres statement for every Complete that
         // waited, so a worker going straight on waits for one commit per video rather than two.
         let completer = {
             let (cluster, queue) = (cluster.clone(), queue.clone());
@@ -394,7 +394,7 @@ async fn settle_claims(queue: &Queue, claimed: &[Claimed], granted: Vec<Granted>
 
 /// One batch of Complete requests: end the leases in Redis (only live holders), claim a next
 /// video for each worker that asked for one and whose completion held, then record the
-/// completed attempts (fenced by epoch) and the new leases in one Postgres transaction. A
+/// completed attempts (fenced by epoch) and the new leases in one Postgres statement. A
 /// completion that fails leases nothing; a claim Redis cannot make leaves the completion
 /// standing with no next video (the worker leases as usual).
 async fn complete_batch(
