@@ -501,3 +501,31 @@ pub fn http_get(port: u16, path: &str) -> String {
     stream.read_to_string(&mut body).expect("read");
     body
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::{Read, Write};
+
+    #[test]
+    fn the_delay_proxy_passes_bytes_through_a_round_trip_later() {
+        let echo = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let upstream = echo.local_addr().unwrap().to_string();
+        std::thread::spawn(move || {
+            let (mut conn, _) = echo.accept().unwrap();
+            let mut buf = [0u8; 64];
+            while let Ok(n @ 1..) = conn.read(&mut buf) {
+                conn.write_all(&buf[..n]).unwrap();
+            }
+        });
+        let proxy = DelayProxy::start(&upstream, Duration::from_millis(25));
+        let mut client = std::net::TcpStream::connect(("127.0.0.1", proxy.port)).unwrap();
+        let started = Instant::now();
+        client.write_all(b"ping").unwrap();
+        let mut answer = [0u8; 4];
+        client.read_exact(&mut answer).unwrap();
+        assert_eq!(&answer, b"ping");
+        let took = started.elapsed();
+        assert!(took >= Duration::from_millis(50), "a round trip took {took:?}, not 2 × 25 ms");
+    }
+}
