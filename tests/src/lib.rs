@@ -526,6 +526,9 @@ mod tests {
         client.read_exact(&mut answer).unwrap();
         assert_eq!(&answer, b"ping");
         let took = started.elapsed();
-        assert!(took >= Duration::from_millis(50), "a round trip took {took:?}, not 2 × 25 ms");
+        assert!(
+            took >= Duration::from_millis(50),
+            "a round trip took {took:?}, not 2 × 25 ms"
+        );
     }
 }
