@@ -4,7 +4,7 @@
 //! number of bare EVALSHA calls by `redis-benchmark` in the same run, their ratio, Postgres
 //! transactions per cycle and the coordinator's peak memory.
 //!
-//! `cargo bench -p huginn-coordinator --bench lease [-- VIDEOS WORKERS] [--two-calls] [--postgres-rtt-ms R]`
+//! `cargo bench -p huginn-coordinator --bench lease [-- VIDEOS WORKERS] [--two-calls] [--postgres-rtt-ms R] [--redis-rtt-ms R]`
 //!
 //! Each simulated worker completes a video and leases its next in one call
 //! (`CompleteRequest.next`), as the worker does; `--two-calls` makes them separate calls.
@@ -26,18 +26,22 @@ fn main() -> anyhow::Result<()> {
     // `--postgres-rtt-ms R`: the coordinator reaches Postgres through a relay that adds R ms
     // to every round trip, as a Postgres on another machine would.
     let mut postgres_rtt_ms = 0.0f64;
+    // `--redis-rtt-ms R`: the same for the coordinator's Redis (redis-benchmark stays direct).
+    let mut redis_rtt_ms = 0.0f64;
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
+        let mut milliseconds = || {
+            let value = args.next().unwrap_or_default();
+            value
+                .parse()
+                .ok()
+                .filter(|r: &f64| r.is_finite() && *r >= 0.0)
+                .ok_or_else(|| anyhow::anyhow!("{arg} {value:?}: expected milliseconds, 0 or more"))
+        };
         match arg.as_str() {
             "--two-calls" => two_calls = true,
-            "--postgres-rtt-ms" => {
-                let value = args.next().unwrap_or_default();
-                postgres_rtt_ms = value
-                    .parse()
-                    .ok()
-                    .filter(|r: &f64| r.is_finite() && *r >= 0.0)
-                    .ok_or_else(|| anyhow::anyhow!("--postgres-rtt-ms {value:?}: expected milliseconds, 0 or more"))?;
-            }
+            "--postgres-rtt-ms" => postgres_rtt_ms = milliseconds()?,
+            "--redis-rtt-ms" => redis_rtt_ms = milliseconds()?,
             "--bench" => {}
             other if other.starts_with('-') => anyhow::bail!("{other}: unknown flag"),
             other => positional.push(other.parse::<usize>().map_err(|e| anyhow::anyhow!("{other}: {e}"))?),
@@ -54,6 +58,14 @@ fn main() -> anyhow::Result<()> {
         let proxy = DelayProxy::start(&host_port, Duration::from_secs_f64(postgres_rtt_ms / 2000.0));
         database_url = database_url.replacen(&host_port, &format!("127.0.0.1:{}", proxy.port), 1);
     }
+    let mut redis_url = redis.url();
+    if redis_rtt_ms > 0.0 {
+        let proxy = DelayProxy::start(
+            &format!("127.0.0.1:{}", redis.port),
+            Duration::from_secs_f64(redis_rtt_ms / 2000.0),
+        );
+        redis_url = format!("redis://127.0.0.1:{}", proxy.port);
+    }
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_huginn-coordinator"));
     cmd.args([
         "--listen",
@@ -61,7 +73,7 @@ fn main() -> anyhow::Result<()> {
         "--database-url",
         &database_url,
         "--redis-url",
-        &redis.url(),
+        &redis_url,
     ])
     .env("HUGINN_LOG", "warn");
     let coordinator = start(cmd);
@@ -237,10 +249,11 @@ fn main() -> anyhow::Result<()> {
     };
     println!(
         "lease-and-complete over gRPC: {videos} videos, {workers} simulated workers, 1 coordinator process, {per_cycle} per cycle{}",
-        if postgres_rtt_ms > 0.0 {
-            format!(", Postgres {postgres_rtt_ms} ms away (a relay in this process adds it to each round trip)")
-        } else {
-            String::new()
+        match (postgres_rtt_ms > 0.0, redis_rtt_ms > 0.0) {
+            (false, false) => String::new(),
+            _ => format!(
+                ", round trips from the coordinator lengthened by {postgres_rtt_ms} ms to Postgres and {redis_rtt_ms} ms to Redis (a relay in this process)"
+            ),
         }
     );
     println!(

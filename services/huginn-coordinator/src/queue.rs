@@ -245,22 +245,50 @@ impl Queue {
         })
     }
 
-    /// Completes several leases in one script, answering each in order.
-    pub async fn complete_many(&self, leases: &[LeaseRef]) -> Result<Vec<Completed>> {
+    /// Completes a batch of leases, each by its holder only, and claims a next video for
+    /// each completion that held and names a worker for it (`next`), in one script. Returns
+    /// Redis's verdict on each lease, in order, and the next videos claimed, in the order of
+    /// the completions that asked (fewer when the queue ran dry).
+    pub async fn complete_and_claim(
+        &self,
+        completions: &[(LeaseRef, Option<String>)],
+        lease_ms: i64,
+    ) -> Result<(Vec<Completed>, Vec<Claimed>)> {
         let mut inv = self.invocation(&self.scripts.complete);
-        for lease in leases {
-            inv.arg(&lease.video_id).arg(lease.epoch).arg(&lease.worker);
+        inv.arg(lease_ms);
+        for (lease, next) in completions {
+            inv.arg(&lease.video_id)
+                .arg(lease.epoch)
+                .arg(&lease.worker)
+                .arg(next.as_deref().unwrap_or(""));
         }
         let out: Vec<String> = inv.invoke_async(&mut self.conn.clone()).await?;
-        // One answer per lease; a missing one (never expected) reads as lost, which is safe:
+        let n = completions.len().min(out.len());
+        // One verdict per lease; a missing one (never expected) reads as lost, which is safe:
         // the worker stops and the lease expires into a retry.
-        Ok((0..leases.len())
+        let completed: Vec<Completed> = (0..completions.len())
             .map(|k| match out.get(k).map(String::as_str) {
                 Some("ok") => Completed::Ok,
                 Some("cancelled") => Completed::Cancelled,
                 _ => Completed::Lost,
             })
-            .collect())
+            .collect();
+        let askers = completions
+            .iter()
+            .zip(&completed)
+            .filter(|(_, c)| matches!(c, Completed::Ok))
+            .filter_map(|((_, next), _)| next.clone());
+        let claimed = out[n..]
+            .chunks_exact(3)
+            .zip(askers)
+            .map(|(c, worker)| Claimed {
+                video_id: c[0].clone(),
+                epoch: parse_i64(&c[1]),
+                attempts: parse_i64(&c[2]),
+                worker,
+            })
+            .collect();
+        Ok((completed, claimed))
     }
 
     /// A failed attempt; `unit` is the backoff's jitter draw in [0, 1).

@@ -113,7 +113,7 @@ impl Coordinator {
                 }
             })
         };
-        // Completions take every step in one batch: one complete script, one claim script for
+        // Completions take every step in one batch: one script that completes them and claims
         // the next videos asked for, and one Postgres statement for every Complete that
         // waited, so a worker going straight on waits for one commit per video rather than two.
         let completer = {
@@ -392,10 +392,10 @@ async fn settle_claims(queue: &Queue, claimed: &[Claimed], granted: Vec<Granted>
     answers
 }
 
-/// One batch of Complete requests: end the leases in Redis (only live holders), claim a next
-/// video for each worker that asked for one and whose completion held, then record the
-/// completed attempts (fenced by epoch) and the new leases in one Postgres statement. A
-/// completion that fails leases nothing; a claim Redis cannot make leaves the completion
+/// One batch of Complete requests: end the leases in Redis (only live holders) and claim a
+/// next video for each worker that asked for one and whose completion held, in one script,
+/// then record the completed attempts (fenced by epoch) and the new leases in one Postgres
+/// statement. A completion that fails leases nothing; an empty queue leaves the completion
 /// standing with no next video (the worker leases as usual).
 async fn complete_batch(
     cluster: &Cluster,
@@ -404,26 +404,12 @@ async fn complete_batch(
     items: Vec<(LeaseRef, Option<String>)>,
 ) -> Vec<Result<Option<Granted>, Status>> {
     let leases: Vec<LeaseRef> = items.iter().map(|(lease, _)| lease.clone()).collect();
-    let completed = match queue.complete_many(&leases).await {
-        Ok(c) => c,
+    let (completed, claimed) = match queue.complete_and_claim(&items, lease_ms).await {
+        Ok(answer) => answer,
         Err(e) => {
             let status = redis_status(e);
             return leases.iter().map(|_| Err(status.clone())).collect();
         }
-    };
-    let next_workers: Vec<String> = items
-        .iter()
-        .zip(&completed)
-        .filter(|(_, c)| matches!(c, Completed::Ok))
-        .filter_map(|((_, next), _)| next.clone())
-        .collect();
-    let claimed = if next_workers.is_empty() {
-        Vec::new()
-    } else {
-        queue.claim(&next_workers, lease_ms).await.unwrap_or_else(|e| {
-            tracing::warn!("cannot claim next videos for completing workers: {e}");
-            Vec::new()
-        })
     };
     let ends = completed_ends(&leases, &completed);
     match cluster.end_attempts_and_lease(&ends, &claim_requests(&claimed)).await {

@@ -347,6 +347,53 @@ async fn a_completion_can_lease_the_next_video_in_the_same_call() {
     c.stop().await;
 }
 
+/// The batch script behind concurrent Completes: each completion is judged on its own, and
+/// the next videos go to the completions that held and asked, in order, until the queue is dry.
+#[tokio::test]
+async fn one_script_completes_a_batch_and_claims_next_videos_for_those_that_held() {
+    use huginn_coordinator::queue::{Completed, LeaseRef};
+    let mut c = cluster().await;
+    c.submit("k", &["v1", "v2", "v3", "v4", "v5", "v6"]).await;
+    let held: Vec<pb::Assignment> = [c.lease("w1").await, c.lease("w2").await, c.lease("w3").await]
+        .into_iter()
+        .map(Option::unwrap)
+        .collect();
+    let as_ref = |a: &pb::Assignment, worker: &str| LeaseRef {
+        video_id: a.video_id.clone(),
+        epoch: a.epoch,
+        worker: worker.into(),
+    };
+    let queue = c.coordinator().queue().clone();
+    let batch = [
+        (as_ref(&held[0], "w1"), Some("w1".to_string())),
+        (as_ref(&held[1], "intruder"), Some("intruder".to_string())),
+        (as_ref(&held[2], "w3"), None),
+    ];
+    let (completed, claimed) = queue.complete_and_claim(&batch, 30_000).await.unwrap();
+    assert_eq!(completed, [Completed::Ok, Completed::Lost, Completed::Ok]);
+    let claims: Vec<&str> = claimed.iter().map(|c| c.worker.as_str()).collect();
+    assert_eq!(claims, ["w1"], "only w1 held its lease and asked for a next video");
+    assert!(held.iter().all(|a| a.video_id != claimed[0].video_id));
+    // Two ask with one video left (of six: three leased, one claimed, one more leased now):
+    // the first asker gets it.
+    let w2 = c.lease("w2b").await;
+    assert!(w2.is_some());
+    let (completed, claimed) = queue
+        .complete_and_claim(
+            &[
+                (as_ref(&held[1], "w2"), Some("w2".to_string())),
+                (as_ref(&w2.unwrap(), "w2b"), Some("w2b".to_string())),
+            ],
+            30_000,
+        )
+        .await
+        .unwrap();
+    assert_eq!(completed, [Completed::Ok, Completed::Ok]);
+    let claims: Vec<&str> = claimed.iter().map(|c| c.worker.as_str()).collect();
+    assert_eq!(claims, ["w2"]);
+    c.stop().await;
+}
+
 #[tokio::test]
 async fn a_completion_that_is_refused_leases_nothing() {
     let mut c = cluster().await;
