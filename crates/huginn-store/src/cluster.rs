@@ -9,7 +9,7 @@
 use crate::model::NewVideo;
 use crate::{Outcome, StoreError};
 use huginn_core::lease::VideoState;
-use sqlx::postgres::PgRow;
+use sqlx::postgres::{PgArguments, PgRow};
 use sqlx::{PgConnection, PgPool, Row};
 use std::collections::HashMap;
 use std::sync::{Arc, LazyLock, Mutex};
@@ -245,6 +245,9 @@ fn lease_binds(requests: &[(String, String)]) -> (Vec<&str>, Vec<&str>) {
     requests.iter().map(|(v, w)| (v.as_str(), w.as_str())).unzip()
 }
 
+/// A Postgres query with its binds so far.
+type PgQuery<'q> = sqlx::query::Query<'q, sqlx::Postgres, PgArguments>;
+
 /// The binds of [`end_ctes`], one array per column.
 struct EndBinds<'a> {
     ids: Vec<&'a str>,
@@ -263,6 +266,16 @@ impl<'a> EndBinds<'a> {
             errors: ends.iter().map(|e| e.error.as_deref()).collect(),
             next: ends.iter().map(|e| e.next.as_str()).collect(),
         }
+    }
+
+    /// `query` with these binds added, in [`end_ctes`]' order.
+    fn bound<'q>(&'q self, query: PgQuery<'q>) -> PgQuery<'q> {
+        query
+            .bind(&self.ids)
+            .bind(&self.epochs)
+            .bind(&self.outcomes)
+            .bind(&self.errors)
+            .bind(&self.next)
     }
 }
 
@@ -406,16 +419,10 @@ impl Cluster {
         let mut conn = self.pool.acquire().await?;
         let (ids, workers) = lease_binds(requests);
         let end = EndBinds::of(ends);
-        let rows = sqlx::query(sqlx::AssertSqlSafe(END_AND_LEASE_SQL.as_str()))
+        let query = sqlx::query(sqlx::AssertSqlSafe(END_AND_LEASE_SQL.as_str()))
             .bind(&ids)
-            .bind(&workers)
-            .bind(&end.ids)
-            .bind(&end.epochs)
-            .bind(&end.outcomes)
-            .bind(&end.errors)
-            .bind(&end.next)
-            .fetch_all(&mut *conn)
-            .await?;
+            .bind(&workers);
+        let rows = end.bound(query).fetch_all(&mut *conn).await?;
         let ended: i64 = match rows.first() {
             Some(row) => row.try_get("ended")?,
             None => 0,
@@ -505,12 +512,8 @@ impl Cluster {
     async fn end_attempts_on(conn: &mut PgConnection, ends: &[AttemptEnd]) -> Result<u64, StoreError> {
         let end = EndBinds::of(ends);
         // One statement, as for leases.
-        let applied = sqlx::query(sqlx::AssertSqlSafe(END_SQL.as_str()))
-            .bind(&end.ids)
-            .bind(&end.epochs)
-            .bind(&end.outcomes)
-            .bind(&end.errors)
-            .bind(&end.next)
+        let applied = end
+            .bound(sqlx::query(sqlx::AssertSqlSafe(END_SQL.as_str())))
             .fetch_one(&mut *conn)
             .await?;
         let n: i64 = applied.try_get(0)?;

@@ -149,6 +149,21 @@ fn parse_i64(s: &str) -> i64 {
     s.parse::<f64>().map(|v| v as i64).unwrap_or(0)
 }
 
+/// The claims a script answered as (id, epoch, attempts) triples, one for each worker that
+/// asked, in order (fewer when the queue ran dry).
+fn claims_from(triples: &[String], workers: impl Iterator<Item = String>) -> Vec<Claimed> {
+    triples
+        .chunks_exact(3)
+        .zip(workers)
+        .map(|(c, worker)| Claimed {
+            video_id: c[0].clone(),
+            epoch: parse_i64(&c[1]),
+            attempts: parse_i64(&c[2]),
+            worker,
+        })
+        .collect()
+}
+
 impl Queue {
     pub async fn connect(url: &str, prefix: &str) -> anyhow::Result<Self> {
         let client = redis::Client::open(url).map_err(|e| anyhow::anyhow!("Redis URL {url:?} is not valid: {e}"))?;
@@ -192,16 +207,7 @@ impl Queue {
             inv.arg(w);
         }
         let out: Vec<String> = inv.invoke_async(&mut self.conn.clone()).await?;
-        Ok(out
-            .chunks_exact(3)
-            .zip(workers)
-            .map(|(c, w)| Claimed {
-                video_id: c[0].clone(),
-                epoch: parse_i64(&c[1]),
-                attempts: parse_i64(&c[2]),
-                worker: w.clone(),
-            })
-            .collect())
+        Ok(claims_from(&out, workers.iter().cloned()))
     }
 
     /// Records Postgres's epoch for a fresh lease whose provisional epoch differed.
@@ -278,16 +284,7 @@ impl Queue {
             .zip(&completed)
             .filter(|(_, c)| matches!(c, Completed::Ok))
             .filter_map(|((_, next), _)| next.clone());
-        let claimed = out[n..]
-            .chunks_exact(3)
-            .zip(askers)
-            .map(|(c, worker)| Claimed {
-                video_id: c[0].clone(),
-                epoch: parse_i64(&c[1]),
-                attempts: parse_i64(&c[2]),
-                worker,
-            })
-            .collect();
+        let claimed = claims_from(&out[n..], askers);
         Ok((completed, claimed))
     }
 
