@@ -47,7 +47,8 @@ impl Default for RefineConfig {
 pub struct PrefilterConfig {
     /// Off: the combinations are picked by the panoramas' relative heading alone.
     pub coarse: bool,
-    /// Side of the coarse views, pixels.
+    /// Side of the coarse views, pixels. Larger is not better at the default thresholds: on
+    /// the nine calibration scenes 256 and 320 found 4 and 10 fewer true pairs than 224.
     pub coarse_size_px: u32,
     /// Most keypoints per coarse view.
     pub coarse_features: i32,
