@@ -214,12 +214,13 @@ const REQUESTED_UNLESS_ENDED: &str = "requested AS (
          SELECT * FROM UNNEST($1::text[], $2::text[]) AS u(id, worker) WHERE u.id NOT IN (SELECT id FROM ends)
      )";
 
+/// The rows of [`LEASE_CTES`]' `leased`, each with its job's parameter set id: what
+/// [`Cluster::granted_from`] reads.
+const LEASED_WITH_PARAMETER_SET: &str = "SELECT l.*, j.parameter_set_id FROM leased l JOIN jobs j ON j.id = l.job_id";
+
 /// Records leases ([`Cluster::lease`]).
-static LEASE_SQL: LazyLock<String> = LazyLock::new(|| {
-    format!(
-        "WITH {REQUESTED}, {LEASE_CTES} SELECT l.*, j.parameter_set_id FROM leased l JOIN jobs j ON j.id = l.job_id"
-    )
-});
+static LEASE_SQL: LazyLock<String> =
+    LazyLock::new(|| format!("WITH {REQUESTED}, {LEASE_CTES} {LEASED_WITH_PARAMETER_SET}"));
 
 /// Ends attempts ([`Cluster::end_attempts`]).
 static END_SQL: LazyLock<String> = LazyLock::new(|| format!("WITH {} SELECT count(*) FROM applied", end_ctes(1)));
@@ -235,7 +236,7 @@ static END_AND_LEASE_SQL: LazyLock<String> = LazyLock::new(|| {
     format!(
         "WITH {}, {REQUESTED_UNLESS_ENDED}, {LEASE_CTES}
          SELECT c.ended, g.* FROM (SELECT count(*) AS ended FROM applied) c
-         LEFT JOIN (SELECT l.*, j.parameter_set_id FROM leased l JOIN jobs j ON j.id = l.job_id) g ON true",
+         LEFT JOIN ({LEASED_WITH_PARAMETER_SET}) g ON true",
         end_ctes(3)
     )
 });
@@ -398,7 +399,15 @@ impl Cluster {
             return Ok(Vec::new());
         }
         let mut conn = self.pool.acquire().await?;
-        self.lease_on(&mut conn, requests).await
+        let (ids, workers) = lease_binds(requests);
+        // One statement (data-modifying CTEs are atomic together): no BEGIN/COMMIT round
+        // trips, one parse and plan per batch.
+        let rows = sqlx::query(sqlx::AssertSqlSafe(LEASE_SQL.as_str()))
+            .bind(&ids)
+            .bind(&workers)
+            .fetch_all(&mut *conn)
+            .await?;
+        self.granted_from(&mut conn, &rows).await
     }
 
     /// Ends attempts ([`Cluster::end_attempts`]) and records leases ([`Cluster::lease`]) in
@@ -435,23 +444,6 @@ impl Cluster {
         }
         let granted = self.granted_from(&mut conn, &leased).await?;
         Ok((ended.max(0) as u64, granted))
-    }
-
-    /// The statement of [`Cluster::lease`], on a pooled connection or in a transaction.
-    async fn lease_on(
-        &self,
-        conn: &mut PgConnection,
-        requests: &[(String, String)],
-    ) -> Result<Vec<Granted>, StoreError> {
-        let (ids, workers) = lease_binds(requests);
-        // One statement (data-modifying CTEs are atomic together): no BEGIN/COMMIT round
-        // trips, one parse and plan per batch.
-        let rows = sqlx::query(sqlx::AssertSqlSafe(LEASE_SQL.as_str()))
-            .bind(&ids)
-            .bind(&workers)
-            .fetch_all(&mut *conn)
-            .await?;
-        self.granted_from(conn, &rows).await
     }
 
     /// The leases that rows of [`LEASE_CTES`]' `leased`, with their job's parameter set id,
@@ -505,11 +497,6 @@ impl Cluster {
             return Ok(0);
         }
         let mut conn = self.pool.acquire().await?;
-        Self::end_attempts_on(&mut conn, ends).await
-    }
-
-    /// The statement of [`Cluster::end_attempts`], on a pooled connection or in a transaction.
-    async fn end_attempts_on(conn: &mut PgConnection, ends: &[AttemptEnd]) -> Result<u64, StoreError> {
         let end = EndBinds::of(ends);
         // One statement, as for leases.
         let applied = end
