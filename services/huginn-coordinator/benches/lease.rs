@@ -2,9 +2,10 @@
 //! workers against a coordinator process, a private redis-server and a fresh Postgres
 //! database, all on this machine. Prints lease-and-complete cycles per second, the same
 //! number of bare EVALSHA calls by `redis-benchmark` in the same run, their ratio, Postgres
-//! transactions per cycle and the coordinator's peak memory.
+//! transactions per cycle and the coordinator's peak memory. It runs `--rounds` (default 3)
+//! pairs of the two, each round on a job of its own, and reports their medians.
 //!
-//! `cargo bench -p huginn-coordinator --bench lease [-- VIDEOS WORKERS] [--two-calls] [--postgres-rtt-ms R] [--redis-rtt-ms R]`
+//! `cargo bench -p huginn-coordinator --bench lease [-- VIDEOS WORKERS] [--rounds N] [--two-calls] [--postgres-rtt-ms R] [--redis-rtt-ms R]`
 //!
 //! Each simulated worker completes a video and leases its next in one call
 //! (`CompleteRequest.next`), as the worker does; `--two-calls` makes them separate calls.
@@ -28,6 +29,8 @@ fn main() -> anyhow::Result<()> {
     let mut postgres_rtt_ms = 0.0f64;
     // `--redis-rtt-ms R`: the same for the coordinator's Redis (redis-benchmark stays direct).
     let mut redis_rtt_ms = 0.0f64;
+    // `--rounds N`: how many (huginn, redis-benchmark) pairs to run; the ratio is their median.
+    let mut rounds_wanted = 3usize;
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
         let mut milliseconds = || {
@@ -42,6 +45,14 @@ fn main() -> anyhow::Result<()> {
             "--two-calls" => two_calls = true,
             "--postgres-rtt-ms" => postgres_rtt_ms = milliseconds()?,
             "--redis-rtt-ms" => redis_rtt_ms = milliseconds()?,
+            "--rounds" => {
+                let value = args.next().unwrap_or_default();
+                rounds_wanted = value
+                    .parse()
+                    .ok()
+                    .filter(|n: &usize| *n >= 1)
+                    .ok_or_else(|| anyhow::anyhow!("--rounds {value:?}: expected a whole number, 1 or more"))?;
+            }
             "--bench" => {}
             other if other.starts_with('-') => anyhow::bail!("{other}: unknown flag"),
             other => positional.push(other.parse::<usize>().map_err(|e| anyhow::anyhow!("{other}: {e}"))?),
@@ -88,84 +99,55 @@ fn main() -> anyhow::Result<()> {
 
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     let redis_pid = redis.pid().unwrap_or(0);
-    let (elapsed, cycles, cpu, ceiling, calls_made) = runtime.block_on(async {
-        let channel = Channel::from_shared(url.clone())?.connect().await?;
-        let specs: Vec<pb::VideoSpec> = (0..videos)
-            .map(|i| pb::VideoSpec {
-                id: format!("bench-{i:06}"),
-                source_uri: format!("youtube:bench-{i:06}"),
-                ..Default::default()
-            })
-            .collect();
-        JobsClient::new(channel.clone())
-            .submit(pb::SubmitRequest {
-                idempotency_key: "bench".into(),
-                videos: specs,
-                ..Default::default()
-            })
-            .await?;
-        // A few connections, many streams each, as a fleet of workers would open.
+    // A few connections, many streams each, as a fleet of workers would open.
+    let channels = runtime.block_on(async {
         let mut channels = Vec::new();
         for _ in 0..4 {
             channels.push(Channel::from_shared(url.clone())?.connect().await?);
         }
-        let before = cpu_split(pid, redis_pid);
-        let machine_before = machine_cpu_seconds();
-        let started = Instant::now();
-        let mut tasks = Vec::new();
-        for w in 0..workers {
-            let mut work = WorkClient::new(channels[w % channels.len()].clone());
-            tasks.push(tokio::spawn(async move {
-                let worker = format!("sim-{w}");
-                let next = pb::LeaseRequest {
-                    worker_id: worker.clone(),
-                    wait_ms: 0,
-                };
-                let mut done = 0usize;
-                let mut assignment = work.lease(next.clone()).await?.into_inner().assignment;
-                while let Some(a) = assignment {
-                    let lease = Some(pb::LeaseRef {
-                        video_id: a.video_id,
-                        epoch: a.epoch,
-                        worker_id: worker.clone(),
-                    });
-                    assignment = if two_calls {
-                        work.complete(pb::CompleteRequest { lease, next: None }).await?;
-                        work.lease(next.clone()).await?.into_inner().assignment
-                    } else {
-                        // The worker's own loop: complete and lease the next in one call.
-                        work.complete(pb::CompleteRequest {
-                            lease,
-                            next: Some(next.clone()),
-                        })
-                        .await?
-                        .into_inner()
-                        .next
-                    };
-                    done += 1;
-                }
-                anyhow::Ok(done)
-            }));
-        }
-        let mut cycles = 0;
-        for t in tasks {
-            cycles += t.await??;
-        }
-        let after = cpu_split(pid, redis_pid);
-        let machine_after = machine_cpu_seconds();
-        let mut used: Vec<f64> = after.iter().zip(&before).map(|(a, b)| a - b).collect();
-        used.push(machine_after.0 - machine_before.0);
-        used.push(machine_after.1 - machine_before.1);
-        let elapsed = started.elapsed();
+        anyhow::Ok(channels)
+    })?;
+    // The peer: redis-benchmark calling a script of the same shape (the claim script, three
+    // keys, on an empty queue) as many times as a round has cycles, with as many clients.
+    let script = concat!(include_str!("../lua/common.lua"), include_str!("../lua/claim.lua"));
+    let sha = redis.cli(&["SCRIPT", "LOAD", script]);
 
-        // The ceiling gRPC alone sets on this machine: the same clients making as many calls
-        // (one or two per cycle, and each worker's first lease) to the coordinator's health
-        // check, which does no I/O at all.
-        let calls = if two_calls {
-            2 * cycles + workers
-        } else {
-            cycles + workers
-        };
+    // Rounds of (huginn, then redis-benchmark), each on a job of its own: this machine's
+    // speed swings within seconds (redis-benchmark alone ranged 27k–53k calls/s in one
+    // session), and one pair of sub-second runs can land on either side of a swing.
+    let mut rounds = Vec::new();
+    for round in 0..rounds_wanted {
+        let (elapsed, cycles, used) = runtime.block_on(cycle_round(
+            &channels,
+            round,
+            videos,
+            workers,
+            two_calls,
+            (pid, redis_pid),
+        ))?;
+        anyhow::ensure!(
+            cycles == videos,
+            "round {}: {cycles} cycles for {videos} videos",
+            round + 1
+        );
+        let rb_rate = redis_benchmark(&redis, &sha, cycles, workers)?;
+        rounds.push(Round {
+            rate: cycles as f64 / elapsed.as_secs_f64(),
+            rb_rate,
+            elapsed,
+            used,
+        });
+    }
+
+    // The ceiling gRPC alone sets on this machine: the same clients making as many calls
+    // (one or two per cycle, and each worker's first lease) to the coordinator's health
+    // check, which does no I/O at all.
+    let calls = if two_calls {
+        2 * videos + workers
+    } else {
+        videos + workers
+    };
+    let ceiling = runtime.block_on(async {
         let next = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
         let started = Instant::now();
         let mut tasks = Vec::new();
@@ -184,10 +166,8 @@ fn main() -> anyhow::Result<()> {
         for t in tasks {
             t.await??;
         }
-        let ceiling = calls as f64 / started.elapsed().as_secs_f64();
-        anyhow::Ok((elapsed, cycles, used, ceiling, calls))
+        anyhow::Ok(calls as f64 / started.elapsed().as_secs_f64())
     })?;
-    anyhow::ensure!(cycles == videos, "{cycles} cycles for {videos} videos");
     let peak_mib = huginn_tests::peak_rss_mib(pid);
     let done = db.query("SELECT count(*) FROM videos WHERE state = 'done'");
     // Postgres backends publish their transaction counts at most once a second, and an idle
@@ -214,41 +194,13 @@ fn main() -> anyhow::Result<()> {
          FROM pg_stat_user_tables WHERE relname IN ('videos', 'attempts')",
     );
 
-    // The peer: redis-benchmark calling a script of the same shape (the claim script, three
-    // keys, on an empty queue) as many times, with as many clients, on the same machine.
-    let script = concat!(include_str!("../lua/common.lua"), include_str!("../lua/claim.lua"));
-    let sha = redis.cli(&["SCRIPT", "LOAD", script]);
-    let port = redis.port.to_string();
-    let (n, clients) = (cycles.to_string(), workers.to_string());
-    let started = Instant::now();
-    let out = Command::new("redis-benchmark")
-        .args([
-            "-p", &port, "-n", &n, "-c", &clients, "-q", "EVALSHA", &sha, "3", "r", "d", "l", "0", "{b}", "60000",
-        ])
-        .output()?;
-    let rb_seconds = started.elapsed().as_secs_f64();
-    anyhow::ensure!(
-        out.status.success(),
-        "redis-benchmark: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let rb_text = String::from_utf8_lossy(&out.stdout);
-    // `-q` prints "EVALSHA ...: 81234.55 requests per second, p50=..."; fall back to wall time.
-    let rb_rate = rb_text
-        .rsplit(": ")
-        .next()
-        .and_then(|t| t.split_whitespace().next())
-        .and_then(|v| v.parse::<f64>().ok())
-        .unwrap_or(cycles as f64 / rb_seconds);
-
-    let rate = cycles as f64 / elapsed.as_secs_f64();
     let per_cycle = if two_calls {
         "Lease, then Complete"
     } else {
         "Complete with the next lease"
     };
     println!(
-        "lease-and-complete over gRPC: {videos} videos, {workers} simulated workers, 1 coordinator process, {per_cycle} per cycle{}",
+        "lease-and-complete over gRPC: {videos} videos a round, {workers} simulated workers, 1 coordinator process, {per_cycle} per cycle{}",
         match (postgres_rtt_ms > 0.0, redis_rtt_ms > 0.0) {
             (false, false) => String::new(),
             _ => format!(
@@ -256,18 +208,34 @@ fn main() -> anyhow::Result<()> {
             ),
         }
     );
+    for (k, r) in rounds.iter().enumerate() {
+        println!(
+            "  round {}: huginn {videos} cycles in {:.2} s = {:.0} cycles/s; redis-benchmark {videos} EVALSHA (claim script) with {workers} clients = {:.0} calls/s; ratio {:.3}; cores {:.0}% busy",
+            k + 1,
+            r.elapsed.as_secs_f64(),
+            r.rate,
+            r.rb_rate,
+            r.rate / r.rb_rate,
+            100.0 * r.used[4] / (r.used[4] + r.used[5]).max(1e-9)
+        );
+    }
+    let rates: Vec<f64> = rounds.iter().map(|r| r.rate).collect();
+    let rb_rates: Vec<f64> = rounds.iter().map(|r| r.rb_rate).collect();
+    let ratios: Vec<f64> = rounds.iter().map(|r| r.rate / r.rb_rate).collect();
+    let n = rounds.len();
     println!(
-        "  huginn:          {cycles} cycles in {:.2} s = {rate:.0} cycles/s ({done} videos done)",
-        elapsed.as_secs_f64()
+        "  huginn:          {}; {done} videos done",
+        spread(&rates, 0, " cycles/s")
     );
-    println!("  redis-benchmark: {cycles} EVALSHA (claim script) with {workers} clients = {rb_rate:.0} calls/s");
+    println!("  redis-benchmark: {}", spread(&rb_rates, 0, " calls/s"));
     println!(
-        "  ratio:           {:.3} (goal ≥ 0.3; and ≥ 5000 cycles/s)",
-        rate / rb_rate
+        "  ratio:           {} (each round against its own redis-benchmark; goal ≥ 0.3; and ≥ 5000 cycles/s)",
+        spread(&ratios, 3, "")
     );
+    let cycles_in_all = (videos * n) as f64;
     println!(
         "  postgres:        {:.3} transactions per cycle (batched lease and attempt records){}",
-        commits / cycles as f64,
+        commits / cycles_in_all,
         if sessions_left == "0" {
             ""
         } else {
@@ -275,28 +243,162 @@ fn main() -> anyhow::Result<()> {
         }
     );
     println!("  postgres HOT updates (heap-only, no index entries): {hot}");
+    let rb_median = median(&rb_rates);
     println!(
-        "  gRPC alone:      {ceiling:.0} no-op calls/s (health checks, same clients) = at most {:.0} cycles/s, {:.3} of redis-benchmark: the ceiling any coordinator behind {} unary RPC(s) per cycle has on this machine",
-        ceiling * cycles as f64 / calls_made as f64,
-        ceiling * cycles as f64 / calls_made as f64 / rb_rate,
+        "  gRPC alone:      {ceiling:.0} no-op calls/s (health checks, same clients) = at most {:.0} cycles/s, {:.3} of redis-benchmark's median: the ceiling any coordinator behind {} unary RPC(s) per cycle has on this machine",
+        ceiling * videos as f64 / calls as f64,
+        ceiling * videos as f64 / calls as f64 / rb_median,
         if two_calls { 2 } else { 1 }
     );
     println!("  coordinator peak memory (VmHWM): {peak_mib:.1} MiB");
+    let total = |k: usize| rounds.iter().map(|r| r.used[k]).sum::<f64>();
     println!(
-        "  CPU seconds during the run: coordinator {:.2}, postgres {:.2}, redis {:.2}, simulated workers {:.2} (2 cores: {:.2} available)",
-        cpu[0],
-        cpu[1],
-        cpu[2],
-        cpu[3],
-        2.0 * elapsed.as_secs_f64()
+        "  CPU per cycle, all rounds: coordinator {:.0} µs, postgres {:.0} µs, redis {:.0} µs, simulated workers {:.0} µs",
+        1e6 * total(0) / cycles_in_all,
+        1e6 * total(1) / cycles_in_all,
+        1e6 * total(2) / cycles_in_all,
+        1e6 * total(3) / cycles_in_all,
     );
     println!(
-        "  the machine's cores: busy {:.2} s, idle {:.2} s ({:.0}% busy; busy also counts the kernel's network work)",
-        cpu[4],
-        cpu[5],
-        100.0 * cpu[4] / (cpu[4] + cpu[5]).max(1e-9)
+        "  the machine's cores while huginn ran: busy {:.2} s, idle {:.2} s ({:.0}% busy; busy also counts the kernel's network work)",
+        total(4),
+        total(5),
+        100.0 * total(4) / (total(4) + total(5)).max(1e-9)
     );
     Ok(())
+}
+
+/// One round's figures.
+struct Round {
+    rate: f64,
+    rb_rate: f64,
+    elapsed: Duration,
+    /// CPU seconds: coordinator, Postgres, Redis, this process, then the machine's busy and
+    /// idle core-seconds.
+    used: Vec<f64>,
+}
+
+/// Submits a job of `videos` videos of its own and has `workers` simulated workers lease and
+/// complete them all. Returns the time it took, the cycles done and the CPU it used.
+async fn cycle_round(
+    channels: &[Channel],
+    round: usize,
+    videos: usize,
+    workers: usize,
+    two_calls: bool,
+    (pid, redis_pid): (u32, u32),
+) -> anyhow::Result<(Duration, usize, Vec<f64>)> {
+    let specs: Vec<pb::VideoSpec> = (0..videos)
+        .map(|i| pb::VideoSpec {
+            id: format!("bench-{round}-{i:06}"),
+            source_uri: format!("youtube:bench-{round}-{i:06}"),
+            ..Default::default()
+        })
+        .collect();
+    JobsClient::new(channels[0].clone())
+        .submit(pb::SubmitRequest {
+            idempotency_key: format!("bench-{round}"),
+            videos: specs,
+            ..Default::default()
+        })
+        .await?;
+    let before = cpu_split(pid, redis_pid);
+    let machine_before = machine_cpu_seconds();
+    let started = Instant::now();
+    let mut tasks = Vec::new();
+    for w in 0..workers {
+        let mut work = WorkClient::new(channels[w % channels.len()].clone());
+        tasks.push(tokio::spawn(async move {
+            let worker = format!("sim-{w}");
+            let next = pb::LeaseRequest {
+                worker_id: worker.clone(),
+                wait_ms: 0,
+            };
+            let mut done = 0usize;
+            let mut assignment = work.lease(next.clone()).await?.into_inner().assignment;
+            while let Some(a) = assignment {
+                let lease = Some(pb::LeaseRef {
+                    video_id: a.video_id,
+                    epoch: a.epoch,
+                    worker_id: worker.clone(),
+                });
+                assignment = if two_calls {
+                    work.complete(pb::CompleteRequest { lease, next: None }).await?;
+                    work.lease(next.clone()).await?.into_inner().assignment
+                } else {
+                    // The worker's own loop: complete and lease the next in one call.
+                    work.complete(pb::CompleteRequest {
+                        lease,
+                        next: Some(next.clone()),
+                    })
+                    .await?
+                    .into_inner()
+                    .next
+                };
+                done += 1;
+            }
+            anyhow::Ok(done)
+        }));
+    }
+    let mut cycles = 0;
+    for t in tasks {
+        cycles += t.await??;
+    }
+    let elapsed = started.elapsed();
+    let after = cpu_split(pid, redis_pid);
+    let machine_after = machine_cpu_seconds();
+    let mut used: Vec<f64> = after.iter().zip(&before).map(|(a, b)| a - b).collect();
+    used.push(machine_after.0 - machine_before.0);
+    used.push(machine_after.1 - machine_before.1);
+    Ok((elapsed, cycles, used))
+}
+
+/// Calls per second of `calls` EVALSHA of the script `sha` by `clients` redis-benchmark clients.
+fn redis_benchmark(redis: &RedisServer, sha: &str, calls: usize, clients: usize) -> anyhow::Result<f64> {
+    let port = redis.port.to_string();
+    let (n, clients) = (calls.to_string(), clients.to_string());
+    let started = Instant::now();
+    let out = Command::new("redis-benchmark")
+        .args([
+            "-p", &port, "-n", &n, "-c", &clients, "-q", "EVALSHA", sha, "3", "r", "d", "l", "0", "{b}", "60000",
+        ])
+        .output()?;
+    let seconds = started.elapsed().as_secs_f64();
+    anyhow::ensure!(
+        out.status.success(),
+        "redis-benchmark: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    // `-q` prints "EVALSHA ...: 81234.55 requests per second, p50=..."; fall back to wall time.
+    Ok(text
+        .rsplit(": ")
+        .next()
+        .and_then(|t| t.split_whitespace().next())
+        .and_then(|v| v.parse::<f64>().ok())
+        .unwrap_or(calls as f64 / seconds))
+}
+
+fn median(xs: &[f64]) -> f64 {
+    let mut sorted = xs.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let n = sorted.len();
+    if n % 2 == 1 {
+        sorted[n / 2]
+    } else {
+        (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0
+    }
+}
+
+/// "median M UNIT (lowest–highest over N rounds)", with `digits` decimals.
+fn spread(xs: &[f64], digits: usize, unit: &str) -> String {
+    let lowest = xs.iter().copied().fold(f64::INFINITY, f64::min);
+    let highest = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    format!(
+        "median {:.digits$}{unit} ({lowest:.digits$}–{highest:.digits$} over {} rounds)",
+        median(xs),
+        xs.len()
+    )
 }
 
 /// CPU seconds so far of: the coordinator, every Postgres process, Redis, this process.

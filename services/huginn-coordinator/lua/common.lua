@@ -16,11 +16,21 @@ local function vkey(id) return PREFIX .. ':v:' .. id end
 -- The videos of a job that are leased now (for its in-flight progress).
 local function jkey(job) return PREFIX .. ':job:' .. job .. ':leased' end
 
--- Whether (epoch, worker) holds a live lease on the video.
+-- Whether (epoch, worker) holds a live lease on the video; also what it read: state, epoch,
+-- worker, deadline, cancel, job.
 local function holds(h, epoch, worker, now)
-  local s = redis.call('HMGET', h, 'state', 'epoch', 'worker', 'deadline', 'cancel')
+  local s = redis.call('HMGET', h, 'state', 'epoch', 'worker', 'deadline', 'cancel', 'job')
   if s[1] ~= 'leased' or s[2] ~= epoch or s[3] ~= worker then return false, s end
   return tonumber(s[4]) >= now, s
+end
+
+-- Forgets a video that `holds` found leased (`s` is what it read): a leased video is only in
+-- the leased set, so this takes three calls where `drop` takes six. Completions run it once
+-- per video, in the one script a batch of them makes.
+local function drop_leased(id, h, s)
+  redis.call('SREM', jkey(s[6]), id)
+  redis.call('ZREM', LEASED, id)
+  redis.call('DEL', h)
 end
 
 -- Forgets a video entirely.
@@ -79,17 +89,20 @@ local function claim_for(workers, lease_ms, now)
   for i = 1, #popped, 2 do
     local id = popped[i]
     local h = vkey(id)
-    if redis.call('EXISTS', h) == 1 then
+    -- One read and one write of the hash per lease (four calls in all, not seven): every
+    -- video's hash has its job, so none means the hash is gone.
+    local v = redis.call('HMGET', h, 'job', 'attempts', 'epoch')
+    if v[1] then
       n = n + 1
       local worker = workers[n]
-      local attempts = redis.call('HINCRBY', h, 'attempts', 1)
+      local attempts = tonumber(v[2] or '0') + 1
       -- Provisional: Postgres assigns the epoch; the coordinator binds it if they differ.
-      local epoch = redis.call('HINCRBY', h, 'epoch', 1)
+      local epoch = tonumber(v[3] or '0') + 1
       local deadline = now + lease_ms
-      redis.call('HSET', h, 'state', 'leased', 'worker', worker, 'deadline', deadline, 'cancel', '0',
-        'frames', 0, 'evaluated', 0, 'kept', 0)
+      redis.call('HSET', h, 'state', 'leased', 'attempts', attempts, 'epoch', epoch, 'worker', worker,
+        'deadline', deadline, 'cancel', '0', 'frames', 0, 'evaluated', 0, 'kept', 0)
       redis.call('ZADD', LEASED, deadline, id)
-      redis.call('SADD', jkey(redis.call('HGET', h, 'job')), id)
+      redis.call('SADD', jkey(v[1]), id)
       table.insert(out, id)
       table.insert(out, tostring(epoch))
       table.insert(out, tostring(attempts))

@@ -14,7 +14,7 @@ for i = 4, #ARGV - 3, 4 do
   if not live then
     table.insert(out, 'lost')
   else
-    drop(id, h)
+    drop_leased(id, h, s)
     if s[5] == '1' then
       table.insert(out, 'cancelled')
     else

@@ -10,7 +10,7 @@
 //!   Concurrent Completes go as one batch (one script checks every holder, one statement
 //!   records them), each answered by its own lease's outcome.
 
-use crate::batch::Batcher;
+use crate::batch::{Batcher, FirstStage};
 use crate::queue::{Claimed, Completed, Failed, LeaseRef, Queue, Renewed};
 use crate::validate;
 use huginn_core::lease::{RetryPolicy, VideoState};
@@ -86,10 +86,12 @@ impl Coordinator {
     ) -> Result<Self, huginn_store::StoreError> {
         let cluster = store.cluster()?;
         let lease_ms = settings.lease.as_millis() as i64;
-        // One lane each: under load the requests that wait while a batch is in Postgres all
-        // go in the next one. Measured (benches/lease.rs, 64 workers, 2 cores): one lane
-        // gives 0.08 transactions per cycle and 5.5k cycles/s, two 0.23 and 4.5k, four 0.31
-        // and 3.6k: Postgres's CPU per transaction is what a cycle costs.
+        // One lane for plain leases and one for ends: under load the requests that wait
+        // while a batch is in Postgres all go in the next one. Measured (benches/lease.rs, 64
+        // workers, 2 cores, before completions leased the next video): one lane gave 0.08
+        // transactions per cycle and 5.5k cycles/s, two lanes taking their batches at once
+        // 0.23 and 4.5k, four 0.31 and 3.6k: Postgres's CPU per transaction is what a cycle
+        // costs. (Completions, the hot path, use staged lanes instead: below.)
         let leaser = {
             let (cluster, queue) = (cluster.clone(), queue.clone());
             Batcher::spawn(1, 512, move |workers: Vec<String>| {
@@ -116,11 +118,16 @@ impl Coordinator {
         // Completions take every step in one batch: one script that completes them and claims
         // the next videos asked for, and one Postgres statement for every Complete that
         // waited, so a worker going straight on waits for one commit per video rather than two.
+        // Two lanes in stages: one batch's script runs while the previous batch is in
+        // Postgres (the script is the first stage, so each batch still takes every Complete
+        // that waited for Redis). Measured (benches/lease.rs, 2 cores, alternating runs):
+        // with one lane the cores sat a third idle, each batch waiting on Redis and then on
+        // Postgres; two lanes gave +9% cycles/s at 64 workers, +5% at 256 and +8–24% at 1024.
         let completer = {
             let (cluster, queue) = (cluster.clone(), queue.clone());
-            Batcher::spawn(1, 512, move |items: Vec<(LeaseRef, Option<String>)>| {
+            Batcher::spawn_staged(2, 512, move |items: Vec<(LeaseRef, Option<String>)>, redis_stage| {
                 let (cluster, queue) = (cluster.clone(), queue.clone());
-                async move { complete_batch(&cluster, &queue, lease_ms, items).await }
+                async move { complete_batch(&cluster, &queue, lease_ms, items, redis_stage).await }
             })
         };
         Ok(Self {
@@ -402,9 +409,12 @@ async fn complete_batch(
     queue: &Queue,
     lease_ms: i64,
     items: Vec<(LeaseRef, Option<String>)>,
+    redis_stage: FirstStage,
 ) -> Vec<Result<Option<Granted>, Status>> {
     let leases: Vec<LeaseRef> = items.iter().map(|(lease, _)| lease.clone()).collect();
-    let (completed, claimed) = match queue.complete_and_claim(&items, lease_ms).await {
+    let answer = queue.complete_and_claim(&items, lease_ms).await;
+    drop(redis_stage);
+    let (completed, claimed) = match answer {
         Ok(answer) => answer,
         Err(e) => {
             let status = redis_status(e);
