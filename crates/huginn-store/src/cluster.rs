@@ -23,7 +23,37 @@ pub struct Cluster {
     /// parameters (the whole mining config `huginn submit` sends) to the worker, and turning
     /// the JSONB back into text for each leased row cost 58 µs a row for a 3 KB set here,
     /// where a whole lease-and-complete cycle costs Postgres about 150 µs.
-    parameter_sets: Arc<Mutex<HashMap<i64, Arc<str>>>>,
+    parameter_sets: Arc<Mutex<ParameterSetCache>>,
+}
+
+/// The parameter sets a [`Cluster`] has read, at most [`ParameterSetCache::CAPACITY`] of them.
+#[derive(Debug, Default)]
+struct ParameterSetCache {
+    sets: HashMap<i64, Arc<str>>,
+}
+
+impl ParameterSetCache {
+    /// How many sets it keeps. Without a bound, a coordinator that runs for months, leasing
+    /// for jobs with parameters of their own, would keep every set it ever read (a few KB
+    /// each). Workers lease from the few jobs queued now, so this many is far more than a
+    /// lease batch needs.
+    const CAPACITY: usize = 1024;
+
+    fn get(&self, id: i64) -> Option<&Arc<str>> {
+        self.sets.get(&id)
+    }
+
+    /// Keeps a set, first forgetting the oldest (the lowest id: ids come from a sequence, and
+    /// new jobs are the ones leasing) when full. A set forgotten too soon is only read again.
+    fn insert(&mut self, id: i64, json: Arc<str>) {
+        if !self.sets.contains_key(&id)
+            && self.sets.len() >= Self::CAPACITY
+            && let Some(&oldest) = self.sets.keys().min()
+        {
+            self.sets.remove(&oldest);
+        }
+        self.sets.insert(id, json);
+    }
 }
 
 /// What Submit did.
@@ -303,7 +333,7 @@ impl Cluster {
                 .lock()
                 .expect("the parameter-set cache is never poisoned");
             for id in ids {
-                match cache.get(&id) {
+                match cache.get(id) {
                     Some(json) => {
                         found.insert(id, json.clone());
                     }
@@ -668,5 +698,32 @@ impl Cluster {
             .fetch_one(&self.pool)
             .await?;
         Ok(n.unwrap_or(0))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_parameter_set_cache_keeps_the_newest_sets_up_to_its_capacity() {
+        let mut cache = ParameterSetCache::default();
+        let extra = 10;
+        for id in 1..=(ParameterSetCache::CAPACITY + extra) as i64 {
+            cache.insert(id, format!("{{\"set\": {id}}}").into());
+        }
+        assert_eq!(cache.sets.len(), ParameterSetCache::CAPACITY);
+        for id in 1..=extra as i64 {
+            assert!(cache.get(id).is_none(), "set {id}, among the oldest, is still kept");
+        }
+        let newest = (ParameterSetCache::CAPACITY + extra) as i64;
+        assert_eq!(
+            cache.get(newest).map(|j| j.as_ref()),
+            Some(format!("{{\"set\": {newest}}}").as_str())
+        );
+        // Keeping a set it already holds evicts nothing.
+        cache.insert(newest, "{}".into());
+        assert_eq!(cache.sets.len(), ParameterSetCache::CAPACITY);
+        assert!(cache.get(extra as i64 + 1).is_some());
     }
 }
