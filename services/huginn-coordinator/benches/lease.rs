@@ -113,7 +113,7 @@ fn main() -> anyhow::Result<()> {
     let sha = redis.cli(&["SCRIPT", "LOAD", script]);
 
     // Rounds of (huginn, then redis-benchmark), each on a job of its own: this machine's
-    // speed swings within seconds (redis-benchmark alone ranged 27k–53k calls/s in one
+    // speed swings within seconds (redis-benchmark alone ranged 27k–63k calls/s in one
     // session), and one pair of sub-second runs can land on either side of a swing.
     let mut rounds = Vec::new();
     for round in 0..rounds_wanted {

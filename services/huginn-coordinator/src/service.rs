@@ -122,7 +122,8 @@ impl Coordinator {
         // Postgres (the script is the first stage, so each batch still takes every Complete
         // that waited for Redis). Measured (benches/lease.rs, 2 cores, alternating runs):
         // with one lane the cores sat a third idle, each batch waiting on Redis and then on
-        // Postgres; two lanes gave +9% cycles/s at 64 workers, +5% at 256 and +8–24% at 1024.
+        // Postgres; two lanes gave about +6% cycles/s at 64 workers and +8% at 256 (medians of
+        // three-round runs) and +8–24% at 1,024 (single runs), for more Postgres CPU per cycle.
         let completer = {
             let (cluster, queue) = (cluster.clone(), queue.clone());
             Batcher::spawn_staged(2, 512, move |items: Vec<(LeaseRef, Option<String>)>, redis_stage| {
