@@ -5,7 +5,7 @@
 //! cargo run --release --example recall -- street:3 room:3 loop:3 street:5 room:5 loop:5 \
 //!     street:7 room:7 loop:7 [--min-predicted-overlap 0.3] [--coarse-threshold 6] [--most-calls 8] [--threshold τ]
 //!     [--min-cell-contrast 0.01]
-//!     [--coarse-size 224] [--coarse-features 500] [--rescue-from 0.5] [--why]
+//!     [--coarse-size 224] [--coarse-features 500] [--coarse-second-look-below 20] [--rescue-from 0.5] [--why]
 //! ```
 //!
 //! `--why` also mines each scene in exhaustive mode and says why each true pair the prefilter
@@ -124,6 +124,7 @@ fn main() -> Result<(), String> {
             "--threshold" => config.threshold = Some(value(&arg)?),
             "--coarse-size" => config.prefilter.coarse_size_px = value(&arg)? as u32,
             "--coarse-features" => config.prefilter.coarse_features = value(&arg)? as i32,
+            "--coarse-second-look-below" => config.prefilter.coarse_second_look_below = value(&arg)?,
             "--keep" => config.prefilter_keep = value(&arg)? as usize,
             "--why" => why = true,
             "--replay" => replay_from = Some(args.next().ok_or("--replay needs a file")?),

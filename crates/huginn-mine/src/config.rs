@@ -58,6 +58,16 @@ pub struct PrefilterConfig {
     /// 20-s rooms and a loop against exhaustive mode's correct pairs: 0.77–0.85 kept at 5,
     /// 0.85–0.90 at 6, fewer calls; 7 starts losing frame pairs).
     pub coarse_threshold: f64,
+    /// A coarse translation that explains fewer than this many matches (and at least the
+    /// estimator's 8) gets the estimator's guided second look along its epipolar lines before
+    /// it is scored, as full calls do; 0 turns it off. Why: the coarse pose of a weak
+    /// combination is what predicts its overlap, and at 224 px the ratio test drops many true
+    /// correspondences; the look costs coarse time, not model calls. At 20, on the nine 7-s
+    /// calibration scenes, pooled recall rose from 0.891 to 0.894 (335 to 336 of 376) and on
+    /// the nine held-out ones from 0.898 to 0.906 (334 to 337 of 372), at the same calls (the
+    /// streets gained four pairs, one loop lost one); at 40 the first five scenes it ran lost
+    /// two pairs. The recall example took 6% longer.
+    pub coarse_second_look_below: f64,
     /// Combinations whose coarse pose predicts at least this share of each view seen by the
     /// other go first, before those with more matches but less predicted overlap (0: matches
     /// alone rank). 0.3, the overlap that makes a pair worth mining in the evaluation: on nine
@@ -88,6 +98,7 @@ impl Default for PrefilterConfig {
             coarse_size_px: 224,
             coarse_features: 500,
             coarse_threshold: 6.0,
+            coarse_second_look_below: 20.0,
             min_predicted_overlap: 0.3,
             min_cell_contrast: 0.01,
             most_calls_per_frame_pair: 8,
@@ -233,6 +244,12 @@ impl MineConfig {
                 p.coarse_threshold
             ));
         }
+        if !(p.coarse_second_look_below.is_finite() && p.coarse_second_look_below >= 0.0) {
+            return bad(format!(
+                "prefilter.coarse_second_look_below {} must be 0 (off) or more",
+                p.coarse_second_look_below
+            ));
+        }
         if !(0.0..=1.0).contains(&p.min_predicted_overlap) {
             return bad(format!(
                 "prefilter.min_predicted_overlap {} must be in 0..=1",
@@ -327,6 +344,10 @@ mod tests {
             (
                 "[prefilter]\nmin_cell_contrast = -0.1",
                 "prefilter.min_cell_contrast -0.1",
+            ),
+            (
+                "[prefilter]\ncoarse_second_look_below = -1",
+                "prefilter.coarse_second_look_below -1",
             ),
         ] {
             std::fs::write(&path, text).unwrap();

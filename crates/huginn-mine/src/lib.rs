@@ -181,13 +181,15 @@ impl Miner {
     /// With models built by the caller (tests use a depth oracle here).
     pub fn with_models(config: MineConfig, model: Box<dyn PairModel>, depth: Option<Box<dyn DepthModel>>) -> Self {
         let tau = config.threshold.unwrap_or_else(|| model.threshold());
-        let coarse = (config.search == SearchMode::Prefilter && config.prefilter.coarse).then(|| {
+        let p = &config.prefilter;
+        let coarse = (config.search == SearchMode::Prefilter && p.coarse).then(|| {
             SiftEstimator::new(SiftSettings {
-                features: config.prefilter.coarse_features,
-                threshold: config.prefilter.coarse_threshold,
-                // The coarse pass ranks by its first matches: a second look per combination
-                // would cost what the pass is there to save.
-                guided_matching: false,
+                features: p.coarse_features,
+                // The coarse estimator's τ only bounds its guided second look (a translation
+                // explaining fewer matches gets one): which combinations deserve a call is
+                // decided by `ranked_candidates`, against `coarse_threshold`.
+                threshold: p.coarse_second_look_below.max(p.coarse_threshold),
+                guided_matching: p.coarse_second_look_below > 0.0,
                 ..SiftSettings::default()
             })
             .expect("validated coarse settings")
@@ -812,5 +814,32 @@ fn frame_pair(frame_a: u32, frame_b: u32, list: &[&Kept]) -> FramePairRow {
         sigma: (t_weight > 0.0).then(|| sigma_sum / t_weight),
         scale_source: source,
         view_pairs: list.len() as u32,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The coarse estimator takes its guided second look below `coarse_second_look_below`
+    /// matches, and none at 0, whatever the coarse threshold that picks the candidates.
+    #[test]
+    fn the_coarse_second_look_follows_the_config() {
+        let coarse_settings = |below: f64| {
+            let config = MineConfig {
+                prefilter: PrefilterConfig {
+                    coarse_second_look_below: below,
+                    ..Default::default()
+                },
+                ..Default::default()
+            };
+            let model = Box::new(SiftEstimator::new(SiftSettings::default()).unwrap());
+            let miner = Miner::with_models(config, model, None);
+            let settings = miner.coarse.as_ref().expect("the prefilter's coarse pass").settings();
+            (settings.guided_matching, settings.threshold)
+        };
+        assert_eq!(coarse_settings(20.0), (true, 20.0));
+        assert_eq!(coarse_settings(0.0), (false, 6.0));
+        assert_eq!(coarse_settings(4.0), (true, 6.0));
     }
 }
