@@ -5,7 +5,7 @@
 //! cargo run --release --example recall -- street:3 room:3 loop:3 street:5 room:5 loop:5 \
 //!     street:7 room:7 loop:7 [--min-predicted-overlap 0.3] [--coarse-threshold 6] [--most-calls 8] [--threshold τ]
 //!     [--min-cell-contrast 0.01]
-//!     [--coarse-size 224] [--coarse-features 500] [--coarse-second-look-below 20] [--rescue-from 0.5] [--why]
+//!     [--coarse-size 224] [--coarse-features 800] [--coarse-second-look-below 20] [--rescue-from 0.5] [--why]
 //! ```
 //!
 //! `--why` also mines each scene in exhaustive mode and says why each true pair the prefilter

@@ -50,7 +50,11 @@ pub struct PrefilterConfig {
     /// Side of the coarse views, pixels. Larger is not better at the default thresholds: on
     /// the nine calibration scenes 256 and 320 found 4 and 10 fewer true pairs than 224.
     pub coarse_size_px: u32,
-    /// Most keypoints per coarse view.
+    /// Most keypoints per coarse view. 800 rather than 500 once the coarse pass took its
+    /// second look (`coarse_second_look_below`), which has more correspondences to recover
+    /// along the epipolar lines: on the nine calibration scenes 337 of 376 true pairs against
+    /// 336, on the nine held-out ones 341 of 372 against 337, at the same calls (1,200: 334 and
+    /// 341; most 224-px views hold fewer keypoints than that).
     pub coarse_features: i32,
     /// Fewest matches the coarse pass must explain for a combination to be worth a call.
     /// 6 rather than 5: every call spent on a combination the coarse pass only faintly
@@ -65,8 +69,9 @@ pub struct PrefilterConfig {
     /// correspondences; the look costs coarse time, not model calls. At 20, on the nine 7-s
     /// calibration scenes, pooled recall rose from 0.891 to 0.894 (335 to 336 of 376) and on
     /// the nine held-out ones from 0.898 to 0.906 (334 to 337 of 372), at the same calls (the
-    /// streets gained four pairs, one loop lost one); at 40 the first five scenes it ran lost
-    /// two pairs. The recall example took 6% longer.
+    /// streets gained four pairs, one loop lost one); 14 found 335 and 335, 30 found 334 and
+    /// 336, and at 40 the first five scenes it ran lost two pairs. The recall example took 6%
+    /// longer.
     pub coarse_second_look_below: f64,
     /// Combinations whose coarse pose predicts at least this share of each view seen by the
     /// other go first, before those with more matches but less predicted overlap (0: matches
@@ -96,7 +101,7 @@ impl Default for PrefilterConfig {
         Self {
             coarse: true,
             coarse_size_px: 224,
-            coarse_features: 500,
+            coarse_features: 800,
             coarse_threshold: 6.0,
             coarse_second_look_below: 20.0,
             min_predicted_overlap: 0.3,

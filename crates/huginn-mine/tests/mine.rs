@@ -148,8 +148,9 @@ fn mining_synthetic_scenes_meets_the_goals() {
     assert!(precision >= 0.95, "precision {precision:.3}");
     // 0.75 when matches alone ranked the combinations; the predicted overlap lifted it to 0.83,
     // sharing the calls of a new frame's frame pairs to 0.86, each pixel's own depth in the
-    // prediction to 0.90, guided matching and refining near misses to 0.906 (exhaustive
-    // mode, four times the calls: 0.95).
+    // prediction to 0.90, guided matching and refining near misses to 0.906, the coarse
+    // pass's own second look with 800 keypoints a view to 0.914 (exhaustive mode, four times
+    // the calls: 0.95).
     assert!(recall >= 0.87, "recall {recall:.3}");
     // Near misses are refined, and some pass: the room scene's rescue them.
     assert!(rescued >= 1, "no near miss was rescued by refinement");
