@@ -66,12 +66,12 @@ pub struct PrefilterConfig {
     /// estimator's 8) gets the estimator's guided second look along its epipolar lines before
     /// it is scored, as full calls do; 0 turns it off. Why: the coarse pose of a weak
     /// combination is what predicts its overlap, and at 224 px the ratio test drops many true
-    /// correspondences; the look costs coarse time, not model calls. At 20, on the nine 7-s
-    /// calibration scenes, pooled recall rose from 0.891 to 0.894 (335 to 336 of 376) and on
+    /// correspondences; the look costs coarse time, not model calls. At 20, with 500 keypoints
+    /// a view, on the nine 7-s calibration scenes, pooled recall rose from 0.891 to 0.894 (335 to 336 of 376) and on
     /// the nine held-out ones from 0.898 to 0.906 (334 to 337 of 372), at the same calls (the
     /// streets gained four pairs, one loop lost one); 14 found 335 and 335, 30 found 334 and
-    /// 336, and at 40 the first five scenes it ran lost two pairs. The recall example took 6%
-    /// longer.
+    /// 336, and at 40 the first five scenes it ran lost two pairs. The recall example's time
+    /// stayed within its run-to-run noise (83 s to 88 s in one pair of runs).
     pub coarse_second_look_below: f64,
     /// Combinations whose coarse pose predicts at least this share of each view seen by the
     /// other go first, before those with more matches but less predicted overlap (0: matches
