@@ -5,7 +5,7 @@
 //! cargo run --release --example recall -- street:3 room:3 loop:3 street:5 room:5 loop:5 \
 //!     street:7 room:7 loop:7 [--min-predicted-overlap 0.3] [--coarse-threshold 6] [--most-calls 8] [--threshold τ]
 //!     [--min-cell-contrast 0.01]
-//!     [--coarse-size 224] [--coarse-features 800] [--coarse-second-look-below 20] [--rescue-from 0.5] [--why]
+//!     [--coarse-size 224] [--coarse-features 800] [--coarse-second-look-below 20] [--rescue-from 0.5] [--refine-calls 2] [--why]
 //! ```
 //!
 //! `--why` also mines each scene in exhaustive mode and says why each true pair the prefilter
@@ -120,6 +120,7 @@ fn main() -> Result<(), String> {
             "--coarse-threshold" => config.prefilter.coarse_threshold = value(&arg)?,
             "--min-cell-contrast" => config.prefilter.min_cell_contrast = value(&arg)?,
             "--most-calls" => config.prefilter.most_calls_per_frame_pair = value(&arg)? as usize,
+            "--refine-calls" => config.refine.max_calls = value(&arg)? as usize,
             "--rescue-from" => config.refine.rescue_from_mu_share = value(&arg)?,
             "--threshold" => config.threshold = Some(value(&arg)?),
             "--coarse-size" => config.prefilter.coarse_size_px = value(&arg)? as u32,
