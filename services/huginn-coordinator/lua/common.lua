@@ -85,6 +85,9 @@ local function claim_for(workers, lease_ms, now)
   local out = {}
   if #workers < 1 then return out end
   local popped = redis.call('ZPOPMIN', READY, #workers)
+  -- Numbers are turned into strings once each: a Lua number handed to redis.call is
+  -- formatted with printf's %.17g, which was a tenth of Redis's CPU in the lease bench.
+  local deadline = tostring(now + lease_ms)
   local n = 0
   for i = 1, #popped, 2 do
     local id = popped[i]
@@ -95,17 +98,16 @@ local function claim_for(workers, lease_ms, now)
     if v[1] then
       n = n + 1
       local worker = workers[n]
-      local attempts = tonumber(v[2] or '0') + 1
+      local attempts = tostring(tonumber(v[2] or '0') + 1)
       -- Provisional: Postgres assigns the epoch; the coordinator binds it if they differ.
-      local epoch = tonumber(v[3] or '0') + 1
-      local deadline = now + lease_ms
+      local epoch = tostring(tonumber(v[3] or '0') + 1)
       redis.call('HSET', h, 'state', 'leased', 'attempts', attempts, 'epoch', epoch, 'worker', worker,
-        'deadline', deadline, 'cancel', '0', 'frames', 0, 'evaluated', 0, 'kept', 0)
+        'deadline', deadline, 'cancel', '0', 'frames', '0', 'evaluated', '0', 'kept', '0')
       redis.call('ZADD', LEASED, deadline, id)
       redis.call('SADD', jkey(v[1]), id)
       table.insert(out, id)
-      table.insert(out, tostring(epoch))
-      table.insert(out, tostring(attempts))
+      table.insert(out, epoch)
+      table.insert(out, attempts)
     end
   end
   return out
