@@ -312,12 +312,16 @@ async fn serve(
             }
         }
     };
+    // TCP_NODELAY on every accepted connection, as tonic sets when it binds the port itself:
+    // an answer is one small write, and Nagle's algorithm would hold it back while an earlier
+    // one waits for its ACK.
+    let incoming = tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
     let result = server
         .add_service(health)
         .add_service(reflection)
         .add_service(tonic::service::interceptor::InterceptedService::new(jobs, client_auth))
         .add_service(tonic::service::interceptor::InterceptedService::new(work, worker_auth))
-        .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), stopping)
+        .serve_with_incoming_shutdown(incoming, stopping)
         .await;
     for task in background {
         task.abort();
