@@ -5,7 +5,7 @@ use clap::Parser;
 // Each RPC allocates and frees many small buffers; glibc's free path was the top of the
 // coordinator's profile under load (ARCHITECTURE.md, "Choices of crates").
 #[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static ALLOCATOR: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
