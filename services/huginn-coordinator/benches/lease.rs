@@ -1,9 +1,11 @@
 //! Load benchmark (not a test): 10,000 videos leased and completed over gRPC by simulated
 //! workers against a coordinator process, a private redis-server and a fresh Postgres
 //! database, all on this machine. Prints lease-and-complete cycles per second, the same
-//! number of bare EVALSHA calls by `redis-benchmark` in the same run, their ratio, Postgres
-//! transactions per cycle and the coordinator's peak memory. It runs `--rounds` (default 3)
-//! pairs of the two, each round on a job of its own, and reports their medians.
+//! number of claim-script EVALSHA calls by `redis-benchmark` in the same run (each leasing
+//! a video from a ready queue in Redis alone, and again on an empty queue), the ratios,
+//! Postgres transactions per cycle and the coordinator's peak memory. It runs `--rounds`
+//! (default 3) rounds of huginn and then the peers, each round on a job of its own, and
+//! reports their medians.
 //!
 //! `cargo bench -p huginn-coordinator --bench lease [-- VIDEOS WORKERS] [--rounds N] [--two-calls] [--postgres-rtt-ms R] [--redis-rtt-ms R]`
 //!
@@ -107,8 +109,13 @@ fn main() -> anyhow::Result<()> {
         }
         anyhow::Ok(channels)
     })?;
-    // The peer: redis-benchmark calling a script of the same shape (the claim script, three
-    // keys, on an empty queue) as many times as a round has cycles, with as many clients.
+    // The peer: redis-benchmark calling the claim script as many times as a round has
+    // cycles, with as many clients, in two forms. Leasing: each call leases one video of a
+    // ready queue filled beforehand (the Redis half of a lease, with no Postgres and no gRPC:
+    // what a queue in Redis alone does per lease); the goal's ratio is against this one.
+    // Empty: the same script on an empty queue, which returns after reading the clock and
+    // the retry set (about the cost of any EVALSHA round trip; the figure earlier versions
+    // of this bench compared against, still printed).
     let script = concat!(include_str!("../lua/common.lua"), include_str!("../lua/claim.lua"));
     let sha = redis.cli(&["SCRIPT", "LOAD", script]);
 
@@ -130,10 +137,12 @@ fn main() -> anyhow::Result<()> {
             "round {}: {cycles} cycles for {videos} videos",
             round + 1
         );
-        let rb_rate = redis_benchmark(&redis, &sha, cycles, workers)?;
+        let rb_rate = redis_benchmark(&redis, &sha, cycles, workers, Peer::Leasing)?;
+        let rb_empty_rate = redis_benchmark(&redis, &sha, cycles, workers, Peer::Empty)?;
         rounds.push(Round {
             rate: cycles as f64 / elapsed.as_secs_f64(),
             rb_rate,
+            rb_empty_rate,
             elapsed,
             used,
         });
@@ -210,27 +219,39 @@ fn main() -> anyhow::Result<()> {
     );
     for (k, r) in rounds.iter().enumerate() {
         println!(
-            "  round {}: huginn {videos} cycles in {:.2} s = {:.0} cycles/s; redis-benchmark {videos} EVALSHA (claim script) with {workers} clients = {:.0} calls/s; ratio {:.3}; cores {:.0}% busy",
+            "  round {}: huginn {videos} cycles in {:.2} s = {:.0} cycles/s; redis-benchmark {videos} EVALSHA (claim script) with {workers} clients: leasing {:.0} calls/s (ratio {:.3}), empty queue {:.0} calls/s (ratio {:.3}); cores {:.0}% busy",
             k + 1,
             r.elapsed.as_secs_f64(),
             r.rate,
             r.rb_rate,
             r.rate / r.rb_rate,
+            r.rb_empty_rate,
+            r.rate / r.rb_empty_rate,
             100.0 * r.used[4] / (r.used[4] + r.used[5]).max(1e-9)
         );
     }
     let rates: Vec<f64> = rounds.iter().map(|r| r.rate).collect();
     let rb_rates: Vec<f64> = rounds.iter().map(|r| r.rb_rate).collect();
     let ratios: Vec<f64> = rounds.iter().map(|r| r.rate / r.rb_rate).collect();
+    let rb_empty_rates: Vec<f64> = rounds.iter().map(|r| r.rb_empty_rate).collect();
+    let empty_ratios: Vec<f64> = rounds.iter().map(|r| r.rate / r.rb_empty_rate).collect();
     let n = rounds.len();
     println!(
         "  huginn:          {}; {done} videos done",
         spread(&rates, 0, " cycles/s")
     );
-    println!("  redis-benchmark: {}", spread(&rb_rates, 0, " calls/s"));
+    println!(
+        "  redis-benchmark: {} leasing a video a call",
+        spread(&rb_rates, 0, " calls/s")
+    );
     println!(
         "  ratio:           {} (each round against its own redis-benchmark; goal ≥ 0.3; and ≥ 5000 cycles/s)",
         spread(&ratios, 3, "")
+    );
+    println!(
+        "  redis-benchmark: {} on an empty queue (no lease; the script's round trip alone), ratio {}",
+        spread(&rb_empty_rates, 0, " calls/s"),
+        spread(&empty_ratios, 3, "")
     );
     let cycles_in_all = (videos * n) as f64;
     println!(
@@ -271,7 +292,9 @@ fn main() -> anyhow::Result<()> {
 /// One round's figures.
 struct Round {
     rate: f64,
+    /// redis-benchmark's calls/s, leasing a video a call, and on an empty queue.
     rb_rate: f64,
+    rb_empty_rate: f64,
     elapsed: Duration,
     /// CPU seconds: coordinator, Postgres, Redis, this process, then the machine's busy and
     /// idle core-seconds.
@@ -353,22 +376,64 @@ async fn cycle_round(
     Ok((elapsed, cycles, used))
 }
 
-/// Calls per second of `calls` EVALSHA of the script `sha` by `clients` redis-benchmark clients.
-fn redis_benchmark(redis: &RedisServer, sha: &str, calls: usize, clients: usize) -> anyhow::Result<f64> {
+/// What the peer's claim script finds.
+#[derive(Clone, Copy, PartialEq)]
+enum Peer {
+    /// A ready queue with a video for every call: each call leases one.
+    Leasing,
+    /// Nothing ready: each call reads the clock and the retry set and returns.
+    Empty,
+}
+
+/// The peer's own Redis database, apart from the coordinator's (database 0).
+const PEER_DB: &str = "1";
+
+/// Fills the peer's database with `videos` ready videos, as the coordinator's queue holds
+/// them (a hash with job, attempts and epoch per video, scored in the ready set), under
+/// the key names the peer's EVALSHA passes: ready `r`, delayed `d`, leased `l`, prefix `{b}`.
+const FILL_PEER_QUEUE: &str = "for i = 1, tonumber(ARGV[1]) do
+  local id = 'bench-' .. i
+  redis.call('HSET', '{b}:v:' .. id, 'job', '1', 'attempts', '0', 'epoch', '0', 'score', tostring(i))
+  redis.call('ZADD', 'r', i, id)
+end
+return redis.call('ZCARD', 'r')";
+
+/// Calls per second of `calls` EVALSHA of the claim script `sha` by `clients`
+/// redis-benchmark clients, each call asking for one lease (`Peer::Leasing`, on a queue of
+/// `calls` ready videos) or none (`Peer::Empty`).
+fn redis_benchmark(redis: &RedisServer, sha: &str, calls: usize, clients: usize, peer: Peer) -> anyhow::Result<f64> {
     let port = redis.port.to_string();
     let (n, clients) = (calls.to_string(), clients.to_string());
+    redis.cli(&["-n", PEER_DB, "FLUSHDB"]);
+    let mut args = vec![
+        "-p", &port, "--dbnum", PEER_DB, "-n", &n, "-c", &clients, "-q", "EVALSHA", sha, "3", "r", "d", "l", "0",
+        "{b}", "60000",
+    ];
+    if peer == Peer::Leasing {
+        let filled = redis.cli(&["-n", PEER_DB, "EVAL", FILL_PEER_QUEUE, "0", &n]);
+        anyhow::ensure!(filled == n, "the peer's queue holds {filled:?} videos, not {n}");
+        // One worker id: the script leases one video for it.
+        args.push("peer");
+    }
     let started = Instant::now();
-    let out = Command::new("redis-benchmark")
-        .args([
-            "-p", &port, "-n", &n, "-c", &clients, "-q", "EVALSHA", sha, "3", "r", "d", "l", "0", "{b}", "60000",
-        ])
-        .output()?;
+    let out = Command::new("redis-benchmark").args(&args).output()?;
     let seconds = started.elapsed().as_secs_f64();
     anyhow::ensure!(
         out.status.success(),
         "redis-benchmark: {}",
         String::from_utf8_lossy(&out.stderr)
     );
+    if peer == Peer::Leasing {
+        // Every video leased, none twice: the calls did the work counted.
+        let (ready, leased) = (
+            redis.cli(&["-n", PEER_DB, "ZCARD", "r"]),
+            redis.cli(&["-n", PEER_DB, "ZCARD", "l"]),
+        );
+        anyhow::ensure!(
+            ready == "0" && leased == n,
+            "redis-benchmark left {ready} videos ready and {leased} leased of {n}"
+        );
+    }
     let text = String::from_utf8_lossy(&out.stdout);
     // `-q` prints "EVALSHA ...: 81234.55 requests per second, p50=..."; fall back to wall time.
     Ok(text
