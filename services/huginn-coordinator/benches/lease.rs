@@ -266,7 +266,7 @@ fn main() -> anyhow::Result<()> {
     println!("  postgres HOT updates (heap-only, no index entries): {hot}");
     let rb_median = median(&rb_rates);
     println!(
-        "  gRPC alone:      {ceiling:.0} no-op calls/s (health checks, same clients) = at most {:.0} cycles/s, {:.3} of redis-benchmark's median: the ceiling any coordinator behind {} unary RPC(s) per cycle has on this machine",
+        "  gRPC alone:      {ceiling:.0} no-op calls/s (health checks, same clients) = at most {:.0} cycles/s, {:.3} of the leasing redis-benchmark's median: the ceiling any coordinator behind {} unary RPC(s) per cycle has on this machine",
         ceiling * videos as f64 / calls as f64,
         ceiling * videos as f64 / calls as f64 / rb_median,
         if two_calls { 2 } else { 1 }
