@@ -9,6 +9,8 @@
 //!
 //! `cargo bench -p huginn-coordinator --bench lease [-- VIDEOS WORKERS] [--rounds N] [--two-calls] [--postgres-rtt-ms R] [--redis-rtt-ms R]`
 //!
+//! VIDEOS and WORKERS default to 10000 and 256.
+//!
 //! Each simulated worker completes a video and leases its next in one call
 //! (`CompleteRequest.next`), as the worker does; `--two-calls` makes them separate calls.
 
@@ -61,7 +63,11 @@ fn main() -> anyhow::Result<()> {
         }
     }
     let videos = positional.first().copied().unwrap_or(10_000);
-    let workers = positional.get(1).copied().unwrap_or(64);
+    // 256 by default: the operators run hundreds of workers on one coordinator, and
+    // the batches (one Redis script and one Postgres statement for the requests that waited
+    // together) grow with them. Pass 64 or 1024 to see either side: at 64 the batches hold
+    // about 17 videos and each pays the statement's and the commit's fixed cost.
+    let workers = positional.get(1).copied().unwrap_or(256);
     let redis = RedisServer::start();
     let db = PostgresDatabase::create("bench");
     let mut database_url = db.url();
