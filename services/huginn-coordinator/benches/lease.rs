@@ -63,7 +63,7 @@ fn main() -> anyhow::Result<()> {
         }
     }
     let videos = positional.first().copied().unwrap_or(10_000);
-    // 256 by default: the operators run hundreds of workers on one coordinator, and
+    // 256 by default: operators run hundreds of workers against one coordinator, and
     // the batches (one Redis script and one Postgres statement for the requests that waited
     // together) grow with them. Pass 64 or 1024 to see either side: at 64 the batches hold
     // about 17 videos and each pays the statement's and the commit's fixed cost.
