@@ -16,8 +16,14 @@ import time
 
 import numpy as np
 from PIL import Image
-import py360convert
-from py360convert import utils
+
+# py360convert resamples with OpenCV's fixed-point remap when cv2 can be imported and with
+# SciPy's map_coordinates otherwise; the two differ by a level or more in a few pixels. The
+# reference is the SciPy path on every machine, so that the tests' tolerances and the
+# benchmark's peer do not depend on whether opencv-python happens to be installed.
+sys.modules["cv2"] = None  # makes `import cv2` raise ImportError
+import py360convert  # noqa: E402
+from py360convert import utils  # noqa: E402
 
 
 def coords(h, w, yaw, pitch, roll, fov, size):
