@@ -116,11 +116,12 @@ pub struct VideoRecord {
     pub stale_commits: i32,
     pub frame_count: Option<i32>,
     pub pair_count: Option<i32>,
+    /// Where the video came from (`file://…`, `https://…`, `youtube:…`).
+    pub source_uri: String,
 }
 
 /// The columns both backends select for a [`VideoRecord`], in this order.
-pub(crate) const VIDEO_COLUMNS: &str =
-    "id, job_id, state, attempts, last_error, current_epoch, committed_epoch, stale_commits, frame_count, pair_count";
+pub(crate) const VIDEO_COLUMNS: &str = "id, job_id, state, attempts, last_error, current_epoch, committed_epoch, stale_commits, frame_count, pair_count, source_uri";
 
 pub(crate) type VideoRow = (
     String,
@@ -133,6 +134,7 @@ pub(crate) type VideoRow = (
     i32,
     Option<i32>,
     Option<i32>,
+    String,
 );
 
 impl From<VideoRow> for VideoRecord {
@@ -148,6 +150,7 @@ impl From<VideoRow> for VideoRecord {
             stale_commits: r.7,
             frame_count: r.8,
             pair_count: r.9,
+            source_uri: r.10,
         }
     }
 }

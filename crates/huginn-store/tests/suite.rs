@@ -215,6 +215,7 @@ async fn a_commit_stores_everything_and_marks_the_video_done(t: &TestStore) {
         (v.state.as_str(), v.committed_epoch, v.pair_count, v.attempts),
         ("done", Some(1), Some(8), 1)
     );
+    assert_eq!(v.source_uri, "file:///videos/v0.mp4");
     assert_eq!(s.video("v1").await.unwrap().state, "queued");
 }
 

@@ -390,10 +390,13 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         ..huginn_mine::MineConfig::default()
     };
     let mut miner = huginn_mine::Miner::new(mine_config)?;
-    let summary = mine::mine_videos(&mut miner, std::slice::from_ref(&video), &db, false)?;
-    for line in summary.lines() {
+    // The demo owns its database: running it again (another scene or seed, written to the
+    // same place) replaces what it stored before.
+    let run = mine::mine_videos(&mut miner, std::slice::from_ref(&video), &db, true, false)?;
+    for line in run.summary.lines() {
         println!("   {line}");
     }
+    run.into_result()?;
     println!();
     println!("5. evaluating the stored pairs against the truth");
     let report = mine::evaluate(&EvalArgs {

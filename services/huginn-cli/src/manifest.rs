@@ -54,7 +54,30 @@ pub fn gather(sources: &[String]) -> anyhow::Result<Gathered> {
             out.videos.push(single(s)?);
         }
     }
+    refuse_ids_naming_two_sources(&out.videos)?;
     Ok(out)
+}
+
+/// A video's id is its identity in the store: two sources under one id would be mined as one
+/// video (the coordinator counts the second as known). A file's id is its name, so
+/// `a/video.mp4` and `b/video.mp4` collide; the same source listed twice is harmless.
+fn refuse_ids_naming_two_sources(videos: &[VideoSpec]) -> anyhow::Result<()> {
+    let mut first: BTreeMap<&str, &str> = BTreeMap::new();
+    for v in videos {
+        match first.get(v.id.as_str()) {
+            Some(&source) if source != v.source_uri => bail!(
+                "{source} and {} would both be submitted as video {:?} (a file's or URL's id is its name): \
+                 rename one, or list them in a manifest with distinct ids; nothing was submitted",
+                v.source_uri,
+                v.id
+            ),
+            Some(_) => {}
+            None => {
+                first.insert(&v.id, &v.source_uri);
+            }
+        }
+    }
+    Ok(())
 }
 
 /// One video named on the command line.
@@ -291,5 +314,28 @@ mod tests {
         );
         let e = single("no-such-video-here").unwrap_err().to_string();
         assert!(e.contains("no-such-video-here") && e.contains("YouTube id"), "{e}");
+    }
+
+    #[test]
+    fn an_id_naming_two_sources_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        for sub in ["a", "b"] {
+            std::fs::create_dir(dir.path().join(sub)).unwrap();
+            std::fs::write(dir.path().join(sub).join("video.mp4"), b"").unwrap();
+        }
+        let path = |sub: &str| dir.path().join(sub).join("video.mp4").display().to_string();
+        let e = gather(&[path("a"), path("b")]).unwrap_err().to_string();
+        assert!(
+            e.contains("a/video.mp4") && e.contains("b/video.mp4") && e.contains("\"video.mp4\""),
+            "{e}"
+        );
+        // The same source twice (a path and its file:// URL) is one video, submitted once
+        // by the coordinator.
+        let url = format!("file://{}", std::fs::canonicalize(path("a")).unwrap().display());
+        assert_eq!(gather(&[path("a"), url]).unwrap().videos.len(), 2);
+        let e = gather(&["https://a.example/clip.mp4".into(), "https://b.example/clip.mp4".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("a.example") && e.contains("b.example"), "{e}");
     }
 }

@@ -23,6 +23,10 @@ pub struct MineArgs {
     /// Print the effective configuration as TOML and exit.
     #[arg(long)]
     pub print_config: bool,
+    /// Mine again the videos this database already holds as mined, replacing their results
+    /// (without it they are skipped, so running a batch again resumes it).
+    #[arg(long)]
+    pub replace: bool,
 }
 
 /// The mining parameters a run takes from flags (`huginn mine`, `huginn submit`).
@@ -100,19 +104,109 @@ pub fn mine(args: &MineArgs) -> anyhow::Result<()> {
         }
     }
     let mut miner = Miner::new(config.clone())?;
-    let totals = mine_videos(&mut miner, &args.videos, &args.db, true)?;
-    println!("{totals}");
-    Ok(())
+    let run = mine_videos(&mut miner, &args.videos, &args.db, args.replace, true)?;
+    println!("{}", run.summary);
+    run.into_result()
 }
 
-/// Mines each video and commits it; returns a printable summary.
-pub fn mine_videos(miner: &mut Miner, videos: &[PathBuf], db: &str, show_progress: bool) -> anyhow::Result<String> {
+/// What [`mine_videos`] did: a printable summary, and the videos that failed.
+#[derive(Debug)]
+pub struct MineRun {
+    pub summary: String,
+    /// "PATH: why", one per video that could not be mined; the others are stored.
+    pub failed: Vec<String>,
+    pub videos: usize,
+}
+
+impl MineRun {
+    /// An error naming every video that failed, if any did.
+    pub fn into_result(self) -> anyhow::Result<()> {
+        if self.failed.is_empty() {
+            return Ok(());
+        }
+        let head = match (self.failed.len(), self.videos) {
+            (1, 1) => "the video failed".to_owned(),
+            (f, n) if f == n => format!("all {n} videos failed"),
+            (f, n) => format!("{f} of {n} videos failed (the others are stored)"),
+        };
+        bail!("{head}:\n  {}", self.failed.join("\n  "))
+    }
+}
+
+/// `message`, led by the video's path unless it names the video already.
+fn naming(path: &Path, message: String) -> String {
+    let shown = path.display().to_string();
+    if message.contains(&shown) {
+        message
+    } else {
+        format!("{shown}: {message}")
+    }
+}
+
+/// Refuses a run in which two videos would get the same id before anything is mined: the
+/// id is the file name, so `a/video.mp4` and `b/video.mp4` would otherwise be stored as one
+/// video, the second's pairs replacing the first's.
+fn refuse_shared_ids(videos: &[PathBuf]) -> anyhow::Result<Vec<(String, String)>> {
+    let mut seen: Vec<(String, String, &Path)> = Vec::new();
+    for path in videos {
+        let id = video_id(path);
+        let absolute =
+            std::fs::canonicalize(path).with_context(|| format!("{}: cannot resolve the path", path.display()))?;
+        let source = format!("file://{}", absolute.display());
+        if let Some((_, first_source, first)) = seen.iter().find(|(other, _, _)| *other == id) {
+            if *first_source == source {
+                bail!("{}: given twice (as {} too)", path.display(), first.display());
+            }
+            bail!(
+                "{} and {} would both be stored as video {id:?} (a video's id is its file name): \
+                 rename one, or mine them into different databases; nothing was mined",
+                first.display(),
+                path.display()
+            );
+        }
+        seen.push((id, source, path));
+    }
+    Ok(seen.into_iter().map(|(id, source, _)| (id, source)).collect())
+}
+
+/// Mines each video and commits it, one transaction a video. A video the database already
+/// holds as mined from the same file is skipped unless `replace`, so re-running a batch
+/// resumes it; one it holds from another file refuses the whole run before anything is
+/// mined. A video that fails to decode or mine is recorded as failed and the run goes on.
+pub fn mine_videos(
+    miner: &mut Miner,
+    videos: &[PathBuf],
+    db: &str,
+    replace: bool,
+    show_progress: bool,
+) -> anyhow::Result<MineRun> {
     let config = miner.config().clone();
+    let sources = refuse_shared_ids(videos)?;
     let store = block_on(async {
         let store = Store::connect(db).await.with_context(|| format!("opening {db}"))?;
         store.migrate().await?;
         anyhow::Ok(store)
     })??;
+    // Every stored video is checked before the first is mined, so that a conflict changes
+    // nothing.
+    let mut already_mined = Vec::new();
+    for (path, (id, source)) in videos.iter().zip(&sources) {
+        let stored = match block_on(store.video(id))? {
+            Ok(record) => Some(record),
+            Err(huginn_store::StoreError::UnknownVideo(_)) => None,
+            Err(e) => return Err(e).with_context(|| format!("reading video {id:?} from {db}")),
+        };
+        already_mined.push(match stored {
+            Some(record) if record.source_uri != *source => bail!(
+                "{}: {db} already holds a video {id:?} mined from {}, a different file: rename this one, \
+                 or mine it into another database; nothing was mined",
+                path.display(),
+                record.source_uri
+            ),
+            Some(record) if record.state == "done" && !replace => Some(record.pair_count.unwrap_or(0)),
+            _ => None,
+        });
+    }
     let parameter_set_id = block_on(store.parameter_set(&serde_json::json!({
         "mine": config.parameters(),
         "model": miner.model_name(),
@@ -123,11 +217,21 @@ pub fn mine_videos(miner: &mut Miner, videos: &[PathBuf], db: &str, show_progres
         bars.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
     let mut lines = Vec::new();
-    for path in videos {
-        let id = video_id(path);
-        let reader = huginn_media::VideoReader::open(path)?;
-        let info = reader.info().clone();
-        drop(reader);
+    let mut failed = Vec::new();
+    for ((path, (id, source)), stored_pairs) in videos.iter().zip(&sources).zip(already_mined) {
+        if let Some(pairs) = stored_pairs {
+            lines.push(format!(
+                "{id}: already mined into this database ({pairs} pairs), skipped; --replace mines it again"
+            ));
+            continue;
+        }
+        let info = match huginn_media::VideoReader::open(path) {
+            Ok(reader) => reader.info().clone(),
+            Err(e) => {
+                failed.push(naming(path, e.to_string()));
+                continue;
+            }
+        };
         let expected = info
             .duration_s
             .map(|d| (d * config.rate_fps).ceil() as u64)
@@ -152,7 +256,7 @@ pub fn mine_videos(miner: &mut Miner, videos: &[PathBuf], db: &str, show_progres
                     job,
                     &[NewVideo {
                         id: id.clone(),
-                        source_uri: format!("file://{}", std::fs::canonicalize(path)?.display()),
+                        source_uri: source.clone(),
                         duration_s: info.duration_s,
                         width: Some(info.panorama.width as i32),
                         height: Some(info.panorama.height as i32),
@@ -163,7 +267,7 @@ pub fn mine_videos(miner: &mut Miner, videos: &[PathBuf], db: &str, show_progres
                     }],
                 )
                 .await?;
-            anyhow::Ok(store.lease(&id, "huginn-mine").await?)
+            anyhow::Ok(store.lease(id, "huginn-mine").await?)
         })??;
         let result = miner.mine(path, |p| {
             bar.set_position(p.frames_decoded as u64);
@@ -175,7 +279,8 @@ pub fn mine_videos(miner: &mut Miner, videos: &[PathBuf], db: &str, show_progres
                 let message = e.to_string();
                 block_on(store.finish_attempt(&lease, Outcome::Failed, Some(&message)))??;
                 bar.abandon_with_message("failed");
-                return Err(e).with_context(|| format!("mining {}", path.display()));
+                failed.push(naming(path, message));
+                continue;
             }
         };
         bar.finish();
@@ -187,15 +292,24 @@ pub fn mine_videos(miner: &mut Miner, videos: &[PathBuf], db: &str, show_progres
             frame_pairs: mined.frame_pairs,
             summary,
         };
-        block_on(async {
-            store.commit(&lease, &results).await?;
+        let receipt = block_on(async {
+            let receipt = store.commit(&lease, &results).await?;
             store.finish_attempt(&lease, Outcome::Completed, None).await?;
-            anyhow::Ok(())
+            anyhow::Ok(receipt)
         })??;
-        lines.push(format!("{id}: {}", mined.summary));
+        let replaced = if receipt.replaced_epoch.is_some() {
+            " (replacing the results stored before)"
+        } else {
+            ""
+        };
+        lines.push(format!("{id}: {}{replaced}", mined.summary));
     }
     lines.push(format!("stored in {db}"));
-    Ok(lines.join("\n"))
+    Ok(MineRun {
+        summary: lines.join("\n"),
+        failed,
+        videos: videos.len(),
+    })
 }
 
 #[derive(Debug, Args)]

@@ -181,9 +181,14 @@ fn demo_runs_end_to_end() {
     ]);
     let again_out = String::from_utf8_lossy(&again.stdout);
     assert!(again.status.success(), "{}", text(&again));
+    assert!(
+        again_out.contains("(replacing the results stored before)"),
+        "{again_out}"
+    );
     let second: Vec<&str> = again_out
         .lines()
         .filter(|l| l.contains("pairs kept") || l.contains("pairs stored"))
+        .map(|l| l.trim_end_matches(" (replacing the results stored before)"))
         .collect();
     assert_eq!(first, second);
     assert!(out_dir.join("huginn.db").exists());
@@ -307,16 +312,19 @@ fn mine_then_eval_a_synthetic_video() {
         "{summary}"
     );
     let truth = scene.join("truth.json");
-    let eval = json(&huginn(&[
-        "eval",
-        "--truth",
-        truth.to_str().unwrap(),
-        "--db",
-        &db,
-        "--config",
-        config.to_str().unwrap(),
-        "--json",
-    ]));
+    let evaluate = || {
+        json(&huginn(&[
+            "eval",
+            "--truth",
+            truth.to_str().unwrap(),
+            "--db",
+            &db,
+            "--config",
+            config.to_str().unwrap(),
+            "--json",
+        ]))
+    };
+    let eval = evaluate();
     assert!(eval["stored_pairs"].as_u64().unwrap() > 5, "{eval}");
     assert!(eval["precision"].as_f64().unwrap() >= 0.9, "{eval}");
     assert!(eval["model_calls_per_kept_pair"].as_f64().unwrap() >= 1.0);
@@ -352,4 +360,66 @@ fn mine_then_eval_a_synthetic_video() {
             text(&out)
         );
     }
+
+    // Nothing stored is lost to a second run. The id is the file name: another file of the
+    // same name is refused, alone or beside the first, and the first's pairs stay.
+    let stored = eval["stored_pairs"].as_u64().unwrap();
+    let pairs_now = || evaluate()["stored_pairs"].as_u64().unwrap();
+    let other_dir = dir.path().join("other");
+    std::fs::create_dir(&other_dir).unwrap();
+    let namesake = other_dir.join("video.mp4");
+    std::fs::copy(&video, &namesake).unwrap();
+    for args in [
+        vec!["mine", namesake.to_str().unwrap(), "--db", db.as_str()],
+        vec![
+            "mine",
+            video.to_str().unwrap(),
+            namesake.to_str().unwrap(),
+            "--db",
+            db.as_str(),
+        ],
+    ] {
+        let out = huginn(&args);
+        let said = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?}: {}", text(&out));
+        assert!(
+            said.contains("other/video.mp4") && said.contains("\"video.mp4\"") && said.contains("nothing was mined"),
+            "{args:?}: {said}"
+        );
+    }
+    assert_eq!(pairs_now(), stored);
+    // Mining the same video again skips it (a batch run again resumes), unless --replace.
+    let again = huginn(&["mine", video.to_str().unwrap(), "--db", &db]);
+    assert!(again.status.success(), "{}", text(&again));
+    assert!(
+        String::from_utf8_lossy(&again.stdout).contains("already mined into this database"),
+        "{}",
+        text(&again)
+    );
+    // A video that cannot be mined is named and the run goes on with the rest; the exit
+    // status says that one failed.
+    let junk = dir.path().join("junk.mp4");
+    std::fs::write(&junk, b"not a video").unwrap();
+    let out = huginn(&[
+        "mine",
+        junk.to_str().unwrap(),
+        video.to_str().unwrap(),
+        "--db",
+        &db,
+        "--config",
+        config.to_str().unwrap(),
+        "--replace",
+    ]);
+    assert!(!out.status.success(), "{}", text(&out));
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        said.contains("1 of 2 videos failed") && said.contains("junk.mp4: not a recognised video"),
+        "{said}"
+    );
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("replacing the results stored before"),
+        "{}",
+        text(&out)
+    );
+    assert_eq!(pairs_now(), stored, "mining is deterministic");
 }
