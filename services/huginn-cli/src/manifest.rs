@@ -108,11 +108,7 @@ fn single(s: &str) -> anyhow::Result<VideoSpec> {
     let path = Path::new(s);
     if path.is_file() {
         // Workers on other machines must see the same path: it is sent absolute.
-        let absolute = std::fs::canonicalize(path).with_context(|| format!("{s}: cannot resolve the path"))?;
-        return Ok(spec(
-            crate::mine::video_id(path),
-            format!("file://{}", absolute.display()),
-        ));
+        return Ok(spec(crate::mine::video_id(path), crate::mine::file_source_uri(path)?));
     }
     if is_youtube_id(s) {
         return Ok(spec(s.into(), format!("youtube:{s}")));

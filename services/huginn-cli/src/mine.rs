@@ -92,6 +92,14 @@ pub fn video_id(path: &Path) -> String {
         .unwrap_or_else(|| path.display().to_string())
 }
 
+/// A file's source as stored: its absolute path as a `file://` URL. `huginn mine` and
+/// `huginn submit` both use it, so a file has one source in either database.
+pub fn file_source_uri(path: &Path) -> anyhow::Result<String> {
+    let absolute =
+        std::fs::canonicalize(path).with_context(|| format!("{}: cannot resolve the path", path.display()))?;
+    Ok(format!("file://{}", absolute.display()))
+}
+
 pub fn mine(args: &MineArgs) -> anyhow::Result<()> {
     let config = args.parameters.config()?;
     if args.print_config {
@@ -150,9 +158,7 @@ fn refuse_shared_ids(videos: &[PathBuf]) -> anyhow::Result<Vec<(String, String)>
     let mut seen: Vec<(String, String, &Path)> = Vec::new();
     for path in videos {
         let id = video_id(path);
-        let absolute =
-            std::fs::canonicalize(path).with_context(|| format!("{}: cannot resolve the path", path.display()))?;
-        let source = format!("file://{}", absolute.display());
+        let source = file_source_uri(path)?;
         if let Some((_, first_source, first)) = seen.iter().find(|(other, _, _)| *other == id) {
             if *first_source == source {
                 bail!("{}: given twice (as {} too)", path.display(), first.display());
