@@ -362,7 +362,8 @@ impl Cluster {
     }
 
     /// Creates a job with its videos in one transaction, or returns the job an idempotency
-    /// key already names (adding nothing).
+    /// key already names (adding nothing). An id the store holds from another source is
+    /// [`StoreError::SourceConflict`], and then no job is created.
     pub async fn submit(
         &self,
         idempotency_key: Option<&str>,
@@ -402,7 +403,9 @@ impl Cluster {
         })
     }
 
-    /// Adds videos to an existing, uncancelled job. Returns (added, already known).
+    /// Adds videos to an existing, uncancelled job. Returns (added, already known). An id the
+    /// store holds from another source is [`StoreError::SourceConflict`], and then nothing
+    /// is added.
     pub async fn append_videos(&self, job_id: i64, videos: &[NewVideo]) -> Result<(u64, u64), StoreError> {
         let mut tx = self.pool.begin().await?;
         let job: Option<(String,)> = sqlx::query_as("SELECT state FROM jobs WHERE id = $1 FOR UPDATE")

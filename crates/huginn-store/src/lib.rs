@@ -56,6 +56,18 @@ pub enum StoreError {
     Migrate(#[from] sqlx::migrate::MigrateError),
     #[error("database error: {0}")]
     Database(#[from] sqlx::Error),
+    #[error(
+        "video {video_id:?} is stored from {stored}, and this call names {given}: an id names one video \
+         across the store, so give this one another id{}; nothing was added",
+        others_too(*others)
+    )]
+    SourceConflict {
+        video_id: String,
+        stored: String,
+        given: String,
+        /// How many more videos of the same call conflict the same way.
+        others: usize,
+    },
     #[error("job {0} does not exist")]
     UnknownJob(i64),
     #[error("job {0} is cancelled: it takes no more videos")]
@@ -64,6 +76,39 @@ pub enum StoreError {
     NeedsPostgres(&'static str),
     #[error("commit interrupted on purpose after writing {0} (test fault)")]
     Interrupted(&'static str),
+}
+
+fn others_too(others: usize) -> String {
+    match others {
+        0 => String::new(),
+        1 => " (1 more video of this call has the same problem)".into(),
+        n => format!(" ({n} more videos of this call have the same problem)"),
+    }
+}
+
+/// Refuses a call whose videos include one the store already holds, under the same id, from
+/// another source (see [`same_source`]). `stored` is each given id's row as the store holds
+/// it after the insert, new or not.
+pub(crate) fn refuse_other_sources(
+    given: &[NewVideo],
+    stored: impl IntoIterator<Item = (String, String)>,
+) -> Result<(), StoreError> {
+    let stored: std::collections::HashMap<String, String> = stored.into_iter().collect();
+    let mut conflicts = given.iter().filter_map(|v| {
+        stored
+            .get(&v.id)
+            .filter(|held| !same_source(held, &v.source_uri))
+            .map(|held| (v, held))
+    });
+    let Some((first, held)) = conflicts.next() else {
+        return Ok(());
+    };
+    Err(StoreError::SourceConflict {
+        video_id: first.id.clone(),
+        stored: held.clone(),
+        given: first.source_uri.clone(),
+        others: conflicts.count(),
+    })
 }
 
 /// A lease on a video as the store sees it: the fencing epoch the commit must carry.
@@ -309,7 +354,9 @@ impl Store {
         dispatch!(self, pool => backend::create_job(pool, job).await)
     }
 
-    /// Adds videos to a job. A video already known keeps its state and results.
+    /// Adds videos to a job. A video already known keeps its state and results. An id the
+    /// store holds from another source ([`same_source`]) is [`StoreError::SourceConflict`],
+    /// and then none of the call's videos is added.
     pub async fn add_videos(&self, job_id: i64, videos: &[NewVideo]) -> Result<u64, StoreError> {
         dispatch!(self, pool => backend::add_videos(pool, job_id, videos).await)
     }

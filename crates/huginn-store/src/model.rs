@@ -72,6 +72,19 @@ pub struct NewVideo {
     pub projection: Option<String>,
 }
 
+/// Whether two source URIs name the same video, so that an id given again with either is the
+/// video the store already holds. Equal text does; so do two http(s) URLs that differ only
+/// from `?` or `#` on: a signed URL (S3, GCS, a CDN's token) carries its signature and expiry
+/// in the query, so the same object comes back with a new query every time it is submitted.
+/// (A URL whose query is the identity, such as a YouTube watch page, has an id of its own:
+/// two of them under one id are one video to the store either way.)
+pub fn same_source(a: &str, b: &str) -> bool {
+    fn without_query(uri: &str) -> Option<&str> {
+        (uri.starts_with("http://") || uri.starts_with("https://")).then(|| uri.split(['?', '#']).next().unwrap_or(uri))
+    }
+    a == b || matches!((without_query(a), without_query(b)), (Some(x), Some(y)) if x == y)
+}
+
 /// One sampled frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrameRow {
@@ -305,5 +318,32 @@ impl VideoResults {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::same_source;
+
+    #[test]
+    fn a_source_is_the_same_up_to_a_signed_urls_query() {
+        assert!(same_source("file:///v/a.mp4", "file:///v/a.mp4"));
+        assert!(!same_source("file:///v/a.mp4", "file:///w/a.mp4"));
+        assert!(same_source(
+            "https://b.example/a.mp4?X-Amz-Signature=1&X-Amz-Expires=60",
+            "https://b.example/a.mp4?X-Amz-Signature=2#t=3"
+        ));
+        assert!(same_source(
+            "https://b.example/a.mp4",
+            "https://b.example/a.mp4?token=1"
+        ));
+        assert!(!same_source(
+            "https://b.example/a.mp4?s=1",
+            "https://c.example/a.mp4?s=1"
+        ));
+        assert!(!same_source("https://b.example/a.mp4", "http://b.example/a.mp4"));
+        // Only http(s) queries are signatures: a file name may hold a '?'.
+        assert!(!same_source("file:///v/a?.mp4", "file:///v/a?b.mp4"));
+        assert!(!same_source("youtube:abc", "youtube:abd"));
     }
 }

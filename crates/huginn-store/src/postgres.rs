@@ -31,7 +31,8 @@ pub(crate) async fn add_videos(pool: &PgPool, job_id: i64, videos: &[NewVideo]) 
 }
 
 /// Inserts the videos the store does not know yet, inside the caller's transaction, and
-/// updates the job's count. Returns how many were new.
+/// updates the job's count. Returns how many were new. A known id from another source is
+/// [`StoreError::SourceConflict`], and the caller's transaction must then roll back.
 pub(crate) async fn insert_videos(
     tx: &mut sqlx::Transaction<'_, sqlx::Postgres>,
     job_id: i64,
@@ -59,6 +60,15 @@ pub(crate) async fn insert_videos(
     .execute(&mut **tx)
     .await?
     .rows_affected();
+    if added < videos.len() as u64 {
+        // Read after the insert, so that a concurrent call's video of the same id, which the
+        // insert waited for, is seen here too.
+        let stored: Vec<(String, String)> = sqlx::query_as("SELECT id, source_uri FROM videos WHERE id = ANY($1)")
+            .bind(videos.iter().map(|v| v.id.as_str()).collect::<Vec<_>>())
+            .fetch_all(&mut **tx)
+            .await?;
+        crate::refuse_other_sources(videos, stored)?;
+    }
     sqlx::query("UPDATE jobs SET video_count = (SELECT count(*) FROM videos WHERE job_id = $1), updated_at = now() WHERE id = $1")
         .bind(job_id)
         .execute(&mut **tx)

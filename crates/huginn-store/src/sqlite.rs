@@ -24,8 +24,9 @@ pub(crate) async fn parameter_set(pool: &SqlitePool, digest: &str, canonical: &s
 pub(crate) async fn add_videos(pool: &SqlitePool, job_id: i64, videos: &[NewVideo]) -> Result<u64, StoreError> {
     let mut tx = pool.begin().await?;
     let mut added = 0;
+    let mut known = Vec::new();
     for v in videos {
-        added += sqlx::query(
+        let inserted = sqlx::query(
             "INSERT INTO videos (id, job_id, source_uri, title, duration_s, category, width, height, fps, metadata, projection)
              VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (id) DO NOTHING",
         )
@@ -43,7 +44,17 @@ pub(crate) async fn add_videos(pool: &SqlitePool, job_id: i64, videos: &[NewVide
         .execute(&mut *tx)
         .await?
         .rows_affected();
+        if inserted == 0 {
+            let (stored,): (String,) = sqlx::query_as("SELECT source_uri FROM videos WHERE id = ?")
+                .bind(&v.id)
+                .fetch_one(&mut *tx)
+                .await?;
+            known.push((v.id.clone(), stored));
+        }
+        added += inserted;
     }
+    // Returning early drops the transaction, which rolls back the videos inserted above.
+    crate::refuse_other_sources(videos, known)?;
     sqlx::query(
         "UPDATE jobs SET video_count = (SELECT count(*) FROM videos WHERE job_id = ?1), updated_at = CURRENT_TIMESTAMP
          WHERE id = ?1",

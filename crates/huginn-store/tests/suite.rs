@@ -440,6 +440,48 @@ async fn submitting_twice_with_one_key_is_one_job_and_videos_keep_their_state(t:
     );
 }
 
+async fn an_id_stored_from_another_source_is_refused_and_nothing_added(t: &TestStore) {
+    let s = &t.store;
+    let job = job_with_videos(s, 2).await;
+    let video = |id: &str, source: &str| NewVideo {
+        id: id.into(),
+        source_uri: source.into(),
+        ..Default::default()
+    };
+    let e = s
+        .add_videos(
+            job,
+            &[
+                video("new", "file:///videos/new.mp4"),
+                video("v1", "file:///elsewhere/v1.mp4"),
+            ],
+        )
+        .await
+        .unwrap_err();
+    assert!(matches!(e, StoreError::SourceConflict { others: 0, .. }), "{e:?}");
+    let message = e.to_string();
+    assert!(
+        message.contains("\"v1\"")
+            && message.contains("file:///videos/v1.mp4")
+            && message.contains("file:///elsewhere/v1.mp4")
+            && message.contains("nothing was added"),
+        "{message}"
+    );
+    // The call added nothing, not even its new video, and the stored one is as it was.
+    assert!(matches!(s.video("new").await, Err(StoreError::UnknownVideo(_))));
+    assert_eq!(s.video("v1").await.unwrap().source_uri, "file:///videos/v1.mp4");
+    // The same source again is a known video, skipped; a signed URL signed again is too.
+    assert_eq!(
+        s.add_videos(job, &[video("v1", "file:///videos/v1.mp4")])
+            .await
+            .unwrap(),
+        0
+    );
+    let signed = |sig: &str| video("s", &format!("https://b.example/s.mp4?sig={sig}"));
+    assert_eq!(s.add_videos(job, &[signed("1")]).await.unwrap(), 1);
+    assert_eq!(s.add_videos(job, &[signed("2")]).await.unwrap(), 0);
+}
+
 async fn attempts_record_how_each_lease_ended(t: &TestStore) {
     let s = &t.store;
     job_with_videos(s, 1).await;
@@ -597,6 +639,7 @@ both_backends!(
     bad_rows_are_refused_with_clear_errors,
     the_schema_refuses_what_validation_would_not_see,
     submitting_twice_with_one_key_is_one_job_and_videos_keep_their_state,
+    an_id_stored_from_another_source_is_refused_and_nothing_added,
     attempts_record_how_each_lease_ended,
     the_analyst_views_answer_in_the_papers_terms,
 );

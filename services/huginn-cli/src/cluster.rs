@@ -114,7 +114,13 @@ pub fn submit(args: &SubmitArgs) -> anyhow::Result<()> {
                         videos: chunk.to_vec(),
                     })
                     .await
-                    .map_err(|s| rpc(&format!("adding videos to job {}", first.job_id), s))?
+                    .map_err(|s| {
+                        let sent = format!(
+                            "adding videos to job {} (it holds the {added} sent before this part)",
+                            first.job_id
+                        );
+                        rpc(&sent, s)
+                    })?
                     .into_inner();
                 added += r.videos_added;
                 known += r.videos_known;

@@ -4,6 +4,7 @@
 
 use anyhow::{Context, bail};
 use huginn_proto::v1::VideoSpec;
+use huginn_store::same_source;
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -54,28 +55,36 @@ pub fn gather(sources: &[String]) -> anyhow::Result<Gathered> {
             out.videos.push(single(s)?);
         }
     }
-    refuse_ids_naming_two_sources(&out.videos)?;
+    one_video_per_id(&mut out)?;
     Ok(out)
 }
 
 /// A video's id is its identity in the store: two sources under one id would be mined as one
-/// video (the coordinator counts the second as known). A file's id is its name, so
-/// `a/video.mp4` and `b/video.mp4` collide; the same source listed twice is harmless.
-fn refuse_ids_naming_two_sources(videos: &[VideoSpec]) -> anyhow::Result<()> {
-    let mut first: BTreeMap<&str, &str> = BTreeMap::new();
+/// video, so they are refused here, before anything is sent (a file's id is its name, so
+/// `a/video.mp4` and `b/video.mp4` collide). The same source listed again (a path and its
+/// `file://` URL, a signed URL with a fresh signature: [`same_source`]) is one video, sent
+/// once, and the repeat is counted as dropped.
+fn one_video_per_id(gathered: &mut Gathered) -> anyhow::Result<()> {
+    let mut first: BTreeMap<String, String> = BTreeMap::new();
+    let mut repeats = 0;
+    let videos = std::mem::take(&mut gathered.videos);
     for v in videos {
-        match first.get(v.id.as_str()) {
-            Some(&source) if source != v.source_uri => bail!(
+        match first.get(&v.id) {
+            Some(source) if !same_source(source, &v.source_uri) => bail!(
                 "{source} and {} would both be submitted as video {:?} (a file's or URL's id is its name): \
                  rename one, or list them in a manifest with distinct ids; nothing was submitted",
                 v.source_uri,
                 v.id
             ),
-            Some(_) => {}
+            Some(_) => repeats += 1,
             None => {
-                first.insert(&v.id, &v.source_uri);
+                first.insert(v.id.clone(), v.source_uri.clone());
+                gathered.videos.push(v);
             }
         }
+    }
+    for _ in 0..repeats {
+        gathered.drop_row("listed again (the same video as an earlier source)");
     }
     Ok(())
 }
@@ -325,10 +334,13 @@ mod tests {
             e.contains("a/video.mp4") && e.contains("b/video.mp4") && e.contains("\"video.mp4\""),
             "{e}"
         );
-        // The same source twice (a path and its file:// URL) is one video, submitted once
-        // by the coordinator.
+        // The same source twice (a path and its file:// URL, a signed URL signed again) is
+        // one video, sent once: the coordinator refuses an id twice in one call.
         let url = format!("file://{}", std::fs::canonicalize(path("a")).unwrap().display());
-        assert_eq!(gather(&[path("a"), url]).unwrap().videos.len(), 2);
+        let once = gather(&[path("a"), url]).unwrap();
+        assert_eq!((once.videos.len(), once.dropped_total()), (1, 1));
+        let signed = |sig: &str| format!("https://bucket.example/clip.mp4?X-Signature={sig}");
+        assert_eq!(gather(&[signed("1"), signed("2")]).unwrap().videos.len(), 1);
         let e = gather(&["https://a.example/clip.mp4".into(), "https://b.example/clip.mp4".into()])
             .unwrap_err()
             .to_string();

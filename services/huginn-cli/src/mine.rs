@@ -203,7 +203,7 @@ pub fn mine_videos(
             Err(e) => return Err(e).with_context(|| format!("reading video {id:?} from {db}")),
         };
         already_mined.push(match stored {
-            Some(record) if record.source_uri != *source => bail!(
+            Some(record) if !huginn_store::same_source(&record.source_uri, source) => bail!(
                 "{}: {db} already holds a video {id:?} mined from {}, a different file: rename this one, \
                  or mine it into another database; nothing was mined",
                 path.display(),

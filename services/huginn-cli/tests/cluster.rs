@@ -170,6 +170,28 @@ fn errors_name_what_is_wrong_and_store_nothing() {
     let out = huginn("http://127.0.0.1:9", &["status", "1"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot reach the coordinator at http://127.0.0.1:9"));
     assert_eq!(db.query("SELECT count(*) FROM jobs"), "0");
+    // Two files of one name are one id: the second is refused, naming both, and the first
+    // is left as it was.
+    let dir = tempfile::tempdir().unwrap();
+    let clip = |sub: &str| {
+        let path = dir.path().join(sub).join("clip.mp4");
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(&path, b"not decoded by the coordinator").unwrap();
+        path.to_str().unwrap().to_owned()
+    };
+    let (first, second) = (clip("a"), clip("b"));
+    assert!(huginn(&url, &["submit", &first]).status.success());
+    let out = huginn(&url, &["submit", &second]);
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(
+        !out.status.success()
+            && err.contains("/a/clip.mp4")
+            && err.contains("/b/clip.mp4")
+            && err.contains("AlreadyExists"),
+        "{err}"
+    );
+    assert_eq!(db.query("SELECT count(*) FROM jobs"), "1");
+    assert!(db.query("SELECT source_uri FROM videos").ends_with("/a/clip.mp4"));
     assert!(stdout(&huginn(&url, &["dead"])).contains("no dead or failed videos"));
     let out = huginn(&url, &["retry"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("--job JOB, or --all"));

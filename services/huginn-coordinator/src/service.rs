@@ -57,6 +57,7 @@ fn store_status(e: huginn_store::StoreError) -> Status {
         E::UnknownJob(_) => Status::not_found(e.to_string()),
         E::JobCancelled(_) => Status::failed_precondition(e.to_string()),
         E::InvalidRow { .. } => Status::invalid_argument(e.to_string()),
+        E::SourceConflict { .. } => Status::already_exists(e.to_string()),
         other => unavailable("the store", other),
     }
 }

@@ -620,6 +620,61 @@ async fn a_repeated_submit_with_the_same_key_creates_nothing() {
 }
 
 #[tokio::test]
+async fn an_id_known_from_another_source_is_refused_and_nothing_is_added() {
+    let mut c = cluster().await;
+    let first = c.submit("first", &["a", "b"]).await;
+    let spec = |id: &str, source: &str| pb::VideoSpec {
+        id: id.into(),
+        source_uri: source.into(),
+        ..Default::default()
+    };
+    let e = c
+        .jobs
+        .submit(pb::SubmitRequest {
+            idempotency_key: "second".into(),
+            videos: vec![spec("c", "file:///videos/c.mp4"), spec("a", "file:///other/a.mp4")],
+            ..Default::default()
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::AlreadyExists, "{}", e.message());
+    assert!(
+        e.message().contains("file:///videos/a.mp4") && e.message().contains("file:///other/a.mp4"),
+        "{}",
+        e.message()
+    );
+    // No job, no video: the client can fix its manifest and submit again with the same key.
+    assert_eq!(c.db.query("SELECT count(*) FROM jobs"), "1");
+    assert_eq!(c.db.query("SELECT string_agg(id, ',' ORDER BY id) FROM videos"), "a,b");
+    let e = c
+        .jobs
+        .append_videos(pb::AppendVideosRequest {
+            job_id: first.job_id,
+            videos: vec![spec("c", "file:///videos/c.mp4"), spec("b", "file:///other/b.mp4")],
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::AlreadyExists, "{}", e.message());
+    assert_eq!(c.db.query("SELECT count(*) FROM videos"), "2");
+    // A signed URL signed again names the video already held: known, not a conflict.
+    let signed = |sig: &str| spec("s", &format!("https://bucket.example/s.mp4?X-Signature={sig}"));
+    let append = |sig: &str| pb::AppendVideosRequest {
+        job_id: first.job_id,
+        videos: vec![signed(sig)],
+    };
+    let r = c.jobs.append_videos(append("1")).await.unwrap().into_inner();
+    assert_eq!((r.videos_added, r.videos_known), (1, 0));
+    let r = c.jobs.append_videos(append("2")).await.unwrap().into_inner();
+    assert_eq!((r.videos_added, r.videos_known), (0, 1));
+    // Only the three queued videos are leased: the refused calls queued nothing.
+    for _ in 0..3 {
+        assert!(c.lease("w").await.is_some());
+    }
+    assert!(c.lease("w").await.is_none());
+    c.stop().await;
+}
+
+#[tokio::test]
 async fn bad_requests_are_refused_with_what_is_wrong() {
     let mut c = cluster().await;
     let e = c
