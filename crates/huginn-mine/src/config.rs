@@ -216,6 +216,17 @@ impl MineConfig {
         Ok(config)
     }
 
+    /// The config a stored parameter set holds. `huginn mine` stores it with the model and
+    /// version beside it (`{"mine": …, "model": …, "huginn": …}`); a cluster job stores the
+    /// config itself, any field left out meaning its default.
+    pub fn from_stored(parameters: &serde_json::Value) -> Result<Self, ConfigError> {
+        let config = parameters.get("mine").unwrap_or(parameters);
+        let config: MineConfig = serde_json::from_value(config.clone())
+            .map_err(|e| ConfigError::Invalid(format!("the stored parameter set is not a mining config: {e}")))?;
+        config.validate()?;
+        Ok(config)
+    }
+
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |m: String| Err(ConfigError::Invalid(m));
         if !(self.rate_fps.is_finite() && self.rate_fps > 0.0 && self.rate_fps <= 60.0) {
@@ -330,6 +341,23 @@ mod tests {
         );
         let text = toml::to_string(&c).unwrap();
         assert_eq!(toml::from_str::<MineConfig>(&text).unwrap(), c);
+    }
+
+    #[test]
+    fn stored_parameter_sets_read_back_as_configs() {
+        let c = MineConfig {
+            window: 7,
+            ..MineConfig::default()
+        };
+        let wrapped = serde_json::json!({"mine": c.parameters(), "model": "sift", "huginn": "0.1.0"});
+        assert_eq!(MineConfig::from_stored(&wrapped).unwrap(), c);
+        assert_eq!(MineConfig::from_stored(&c.parameters()).unwrap(), c);
+        let partial = MineConfig::from_stored(&serde_json::json!({"rate_fps": 2.0})).unwrap();
+        assert_eq!((partial.rate_fps, partial.window), (2.0, 20));
+        let e = MineConfig::from_stored(&serde_json::json!({"windw": 3})).unwrap_err();
+        assert!(e.to_string().contains("windw"), "{e}");
+        let e = MineConfig::from_stored(&serde_json::json!({"window": 1})).unwrap_err();
+        assert!(e.to_string().contains("window 1"), "{e}");
     }
 
     #[test]

@@ -230,6 +230,33 @@ macro_rules! dialect_neutral_queries {
                 })?)),
             }
         }
+
+        pub(crate) async fn mined_parameters(pool: &$pool, video_id: &str) -> Result<serde_json::Value, StoreError> {
+            // A commit writes one parameter set on all of a video's pairs; a video with none
+            // (yet, or after a run that kept nothing) falls back to its job's.
+            let text: Option<(Option<String>,)> = sqlx::query_as(
+                "SELECT (SELECT CAST(parameters AS TEXT) FROM parameter_sets WHERE id = COALESCE(
+                            (SELECT parameter_set_id FROM pairs WHERE video_id = $1 LIMIT 1),
+                            j.parameter_set_id))
+                 FROM videos v JOIN jobs j ON j.id = v.job_id WHERE v.id = $1",
+            )
+            .bind(video_id)
+            .fetch_optional(pool)
+            .await?;
+            match text {
+                None => Err(StoreError::UnknownVideo(video_id.to_owned())),
+                Some((None,)) => Err(StoreError::InvalidRow {
+                    video_id: video_id.to_owned(),
+                    row: "its parameter set".into(),
+                    problem: "is missing".into(),
+                }),
+                Some((Some(t),)) => serde_json::from_str(&t).map_err(|e| StoreError::InvalidRow {
+                    video_id: video_id.to_owned(),
+                    row: "its parameter set".into(),
+                    problem: format!("not JSON: {e}"),
+                }),
+            }
+        }
     };
 }
 

@@ -440,6 +440,12 @@ impl Store {
     pub async fn summary(&self, video_id: &str) -> Result<Option<serde_json::Value>, StoreError> {
         dispatch!(self, pool => backend::summary(pool, video_id).await)
     }
+
+    /// The parameter set the video's stored results were mined with: its pairs' (all of one
+    /// commit share it), or its job's when it has no pairs.
+    pub async fn mined_parameters(&self, video_id: &str) -> Result<serde_json::Value, StoreError> {
+        dispatch!(self, pool => backend::mined_parameters(pool, video_id).await)
+    }
 }
 
 fn sha256_hex(bytes: &[u8]) -> String {

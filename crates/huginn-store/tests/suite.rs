@@ -217,6 +217,20 @@ async fn a_commit_stores_everything_and_marks_the_video_done(t: &TestStore) {
     );
     assert_eq!(v.source_uri, "file:///videos/v0.mp4");
     assert_eq!(s.video("v1").await.unwrap().state, "queued");
+    // The pairs' parameter set is what the video was mined with; one without pairs yet has
+    // its job's.
+    let other = s.parameter_set(&json!({"window": 5})).await.unwrap();
+    let lease = s.lease("v1", "worker-a").await.unwrap();
+    assert_eq!(
+        s.mined_parameters("v1").await.unwrap(),
+        json!({"rate": 1.0, "window": 20, "tau": 4.0})
+    );
+    s.commit(&lease, &results(other, 3, "run-1")).await.unwrap();
+    assert_eq!(s.mined_parameters("v1").await.unwrap(), json!({"window": 5}));
+    assert!(matches!(
+        s.mined_parameters("nope").await,
+        Err(StoreError::UnknownVideo(_))
+    ));
 }
 
 async fn stored_pairs_read_back_as_written(t: &TestStore) {

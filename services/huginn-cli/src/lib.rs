@@ -30,7 +30,7 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Synthesise a short scene and run the pipeline as far as it exists on it.
+    /// Synthesise a short scene, mine it, and measure the pairs against its truth.
     Demo(DemoArgs),
     /// Render a synthetic 360° video of a textured scene with known camera poses.
     Synth(SynthArgs),

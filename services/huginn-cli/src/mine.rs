@@ -329,7 +329,8 @@ pub struct EvalArgs {
     /// The video's id in the store (default: the truth's video file name).
     #[arg(long)]
     pub video: Option<String>,
-    /// The mining config used (for the window and views); default: the defaults.
+    /// Not needed: the window, views and translation filter are read from the parameter set
+    /// the video was mined with. Given, it must agree with that set on them.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Print JSON instead of a table.
@@ -349,28 +350,75 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
 
 pub fn evaluate(args: &EvalArgs) -> anyhow::Result<huginn_mine::eval::Report> {
     let truth = huginn_synth::Truth::load(&args.truth)?;
-    let config = match &args.config {
-        Some(p) => MineConfig::load(p)?,
-        None => MineConfig::default(),
-    };
     let id = args
         .video
         .clone()
         .unwrap_or_else(|| video_id(Path::new(&truth.video.file)));
-    let (pairs, summary, times) = block_on(async {
+    let (pairs, summary, times, parameters) = block_on(async {
         let store = Store::connect(&args.db)
             .await
             .with_context(|| format!("opening {}", args.db))?;
         let pairs = store.stored_pairs(&id).await?;
         let summary = store.summary(&id).await?;
         let times = store.frame_times(&id).await?;
-        anyhow::Ok((pairs, summary, times))
+        let parameters = store.mined_parameters(&id).await?;
+        anyhow::Ok((pairs, summary, times, parameters))
     })??;
     if times.is_empty() {
         bail!("{}: video {id} has no mined frames (run huginn mine first)", args.db);
     }
+    // The truth's pairs are counted over the window and views the video was mined with: with
+    // any others, recall and precision would measure a search that never ran.
+    let config = MineConfig::from_stored(&parameters).with_context(|| format!("{}: video {id}", args.db))?;
+    if let Some(path) = &args.config {
+        let given = MineConfig::load(path)?;
+        let differ = differences(&what_eval_reads(&config), &what_eval_reads(&given));
+        if !differ.is_empty() {
+            bail!(
+                "{}: video {id} was mined with other settings than {} says ({}); leave --config out \
+                 to evaluate it as it was mined",
+                args.db,
+                path.display(),
+                differ.join(", ")
+            );
+        }
+    }
     let calls = summary.as_ref().and_then(|s| s["model_calls"].as_f64());
     Ok(huginn_mine::eval::evaluate(&truth, &config, &times, &pairs, calls))
+}
+
+/// What evaluation reads from a mining config: the frame pairs searched (the window), the
+/// views cut, and the translation filter's threshold.
+fn what_eval_reads(c: &MineConfig) -> serde_json::Map<String, serde_json::Value> {
+    let serde_json::Value::Object(all) = c.parameters() else {
+        unreachable!("a config serialises as an object")
+    };
+    let read = [
+        "window",
+        "yaws_deg",
+        "pitch_deg",
+        "fov_deg",
+        "size_px",
+        "min_translation_m",
+    ];
+    all.into_iter().filter(|(k, _)| read.contains(&k.as_str())).collect()
+}
+
+/// "key: stored vs given" for each key whose values differ.
+fn differences(
+    stored: &serde_json::Map<String, serde_json::Value>,
+    given: &serde_json::Map<String, serde_json::Value>,
+) -> Vec<String> {
+    stored
+        .iter()
+        .filter(|(k, v)| given.get(*k) != Some(*v))
+        .map(|(k, v)| {
+            format!(
+                "{k} {v} when mined, {} there",
+                given.get(k).unwrap_or(&serde_json::Value::Null)
+            )
+        })
+        .collect()
 }
 
 pub fn format_report(r: &huginn_mine::eval::Report) -> String {

@@ -294,7 +294,13 @@ fn mine_then_eval_a_synthetic_video() {
     ]);
     assert!(out.status.success(), "{}", text(&out));
     let config = dir.path().join("mine.toml");
-    std::fs::write(&config, "size_px = 320\n[refine]\nmax_calls = 1\n").unwrap();
+    // Views and a window of its own, so that an eval that did not read them would count the
+    // truth over other views and frame pairs than those mined.
+    std::fs::write(
+        &config,
+        "size_px = 320\nwindow = 6\nyaws_deg = [45.0, 135.0, 225.0, 315.0]\n[refine]\nmax_calls = 1\n",
+    )
+    .unwrap();
     let db = format!("sqlite:{}", dir.path().join("m.db").display());
     let video = scene.join("video.mp4");
     let mine = huginn(&[
@@ -312,22 +318,29 @@ fn mine_then_eval_a_synthetic_video() {
         "{summary}"
     );
     let truth = scene.join("truth.json");
-    let evaluate = || {
-        json(&huginn(&[
-            "eval",
-            "--truth",
-            truth.to_str().unwrap(),
-            "--db",
-            &db,
-            "--config",
-            config.to_str().unwrap(),
-            "--json",
-        ]))
+    // Eval reads the views and window from the parameter set the video was mined with.
+    let eval_with = |extra: &[&str]| {
+        let mut args = vec!["eval", "--truth", truth.to_str().unwrap(), "--db", &db, "--json"];
+        args.extend(extra);
+        huginn(&args)
     };
+    let evaluate = || json(&eval_with(&[]));
     let eval = evaluate();
     assert!(eval["stored_pairs"].as_u64().unwrap() > 5, "{eval}");
     assert!(eval["precision"].as_f64().unwrap() >= 0.9, "{eval}");
+    // 25 of 27 at the views mined; counted at the default views, 27 of 35 (0.77).
+    assert!(eval["recall"].as_f64().unwrap() >= 0.85, "{eval}");
     assert!(eval["model_calls_per_kept_pair"].as_f64().unwrap() >= 1.0);
+    // A --config that agrees changes nothing; one that does not is refused, naming how.
+    assert_eq!(json(&eval_with(&["--config", config.to_str().unwrap()])), eval);
+    let other = dir.path().join("other.toml");
+    std::fs::write(&other, "window = 5\n").unwrap();
+    let refused = eval_with(&["--config", other.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&refused.stderr).into_owned();
+    assert!(
+        !refused.status.success() && err.contains("window 6 when mined, 5 there") && err.contains("size_px 320"),
+        "{err}"
+    );
 
     // The effective config prints as TOML; bad input is refused with the reason.
     let printed = huginn(&[
