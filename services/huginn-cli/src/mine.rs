@@ -8,6 +8,7 @@ use clap::Args;
 use huginn_mine::{MineConfig, Mined, Miner, SearchMode};
 use huginn_store::{NewJob, NewVideo, Outcome, Store, VideoResults};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, Args)]
@@ -187,6 +188,11 @@ pub fn mine_videos(
     show_progress: bool,
 ) -> anyhow::Result<MineRun> {
     let config = miner.config().clone();
+    let parameters = serde_json::json!({
+        "mine": config.parameters(),
+        "model": miner.model_name(),
+        "huginn": env!("CARGO_PKG_VERSION"),
+    });
     let sources = refuse_shared_ids(videos)?;
     let store = block_on(async {
         let store = Store::connect(db).await.with_context(|| format!("opening {db}"))?;
@@ -209,15 +215,17 @@ pub fn mine_videos(
                 path.display(),
                 record.source_uri
             ),
-            Some(record) if record.state == "done" && !replace => Some(record.pair_count.unwrap_or(0)),
+            Some(record) if record.state == "done" && !replace => {
+                let mined_with = block_on(store.mined_parameters(id))??;
+                Some((
+                    record.pair_count.unwrap_or(0),
+                    changed_settings(&mined_with, &parameters),
+                ))
+            }
             _ => None,
         });
     }
-    let parameter_set_id = block_on(store.parameter_set(&serde_json::json!({
-        "mine": config.parameters(),
-        "model": miner.model_name(),
-        "huginn": env!("CARGO_PKG_VERSION"),
-    })))??;
+    let parameter_set_id = block_on(store.parameter_set(&parameters))??;
     let bars = MultiProgress::new();
     if !show_progress {
         bars.set_draw_target(indicatif::ProgressDrawTarget::hidden());
@@ -225,9 +233,14 @@ pub fn mine_videos(
     let mut lines = Vec::new();
     let mut failed = Vec::new();
     for ((path, (id, source)), stored_pairs) in videos.iter().zip(&sources).zip(already_mined) {
-        if let Some(pairs) = stored_pairs {
+        if let Some((pairs, changed)) = stored_pairs {
+            let settings = if changed.is_empty() {
+                String::new()
+            } else {
+                format!(" with other settings ({})", changed.join(", "))
+            };
             lines.push(format!(
-                "{id}: already mined into this database ({pairs} pairs), skipped; --replace mines it again"
+                "{id}: already mined into this database ({pairs} pairs){settings}, skipped; --replace mines it again"
             ));
             continue;
         }
@@ -372,7 +385,7 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<huginn_mine::eval::Report> {
     let config = MineConfig::from_stored(&parameters).with_context(|| format!("{}: video {id}", args.db))?;
     if let Some(path) = &args.config {
         let given = MineConfig::load(path)?;
-        let differ = differences(&what_eval_reads(&config), &what_eval_reads(&given));
+        let differ = differences(&what_eval_reads(&config), &what_eval_reads(&given), "there");
         if !differ.is_empty() {
             bail!(
                 "{}: video {id} was mined with other settings than {} says ({}); leave --config out \
@@ -387,9 +400,32 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<huginn_mine::eval::Report> {
     Ok(huginn_mine::eval::evaluate(&truth, &config, &times, &pairs, calls))
 }
 
+/// How this run's parameter set (`{"mine": …, "model": …, "huginn": …}`) differs from the
+/// one a video was mined with, so that a skipped video says when it would come out otherwise.
+/// A cluster job's set is the config alone: only the config is compared then.
+fn changed_settings(mined_with: &serde_json::Value, now: &serde_json::Value) -> Vec<String> {
+    // Read through the config, so that fields a cluster job left out compare as their defaults.
+    let Ok(stored) = MineConfig::from_stored(mined_with) else {
+        return vec!["a mining config this version cannot read".into()];
+    };
+    let wrapped = mined_with.get("mine").is_some();
+    let comparable = |set: &serde_json::Value, config: serde_json::Value| {
+        if wrapped {
+            serde_json::json!({ "mine": config, "model": set["model"], "huginn": set["huginn"] })
+        } else {
+            serde_json::json!({ "mine": config })
+        }
+    };
+    differences(
+        &comparable(mined_with, stored.parameters()),
+        &comparable(now, now["mine"].clone()),
+        "now",
+    )
+}
+
 /// What evaluation reads from a mining config: the frame pairs searched (the window), the
 /// views cut, and the translation filter's threshold.
-fn what_eval_reads(c: &MineConfig) -> serde_json::Map<String, serde_json::Value> {
+fn what_eval_reads(c: &MineConfig) -> serde_json::Value {
     let serde_json::Value::Object(all) = c.parameters() else {
         unreachable!("a config serialises as an object")
     };
@@ -401,21 +437,43 @@ fn what_eval_reads(c: &MineConfig) -> serde_json::Map<String, serde_json::Value>
         "size_px",
         "min_translation_m",
     ];
-    all.into_iter().filter(|(k, _)| read.contains(&k.as_str())).collect()
+    serde_json::Value::Object(all.into_iter().filter(|(k, _)| read.contains(&k.as_str())).collect())
 }
 
-/// "key: stored vs given" for each key whose values differ.
-fn differences(
-    stored: &serde_json::Map<String, serde_json::Value>,
-    given: &serde_json::Map<String, serde_json::Value>,
-) -> Vec<String> {
-    stored
-        .iter()
-        .filter(|(k, v)| given.get(*k) != Some(*v))
-        .map(|(k, v)| {
+/// "key stored when mined, given `now`" for each setting whose values differ, nested tables
+/// by dotted key (`refine.max_calls`).
+fn differences(stored: &serde_json::Value, given: &serde_json::Value, now: &str) -> Vec<String> {
+    fn leaves(prefix: String, v: &serde_json::Value, out: &mut BTreeMap<String, serde_json::Value>) {
+        match v {
+            serde_json::Value::Object(m) => {
+                for (k, v) in m {
+                    let key = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    leaves(key, v, out);
+                }
+            }
+            other => {
+                out.insert(prefix, other.clone());
+            }
+        }
+    }
+    let (mut a, mut b) = (BTreeMap::new(), BTreeMap::new());
+    leaves(String::new(), stored, &mut a);
+    leaves(String::new(), given, &mut b);
+    let none = serde_json::Value::Null;
+    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    keys.into_iter()
+        .filter(|k| a.get(*k) != b.get(*k))
+        .map(|k| {
             format!(
-                "{k} {v} when mined, {} there",
-                given.get(k).unwrap_or(&serde_json::Value::Null)
+                "{} {} when mined, {} {now}",
+                // The config's own settings read as they are written in mine.toml.
+                k.strip_prefix("mine.").unwrap_or(k),
+                a.get(k).unwrap_or(&none),
+                b.get(k).unwrap_or(&none)
             )
         })
         .collect()
@@ -448,4 +506,43 @@ pub fn format_report(r: &huginn_mine::eval::Report) -> String {
         r.propagated_pairs,
         opt(r.model_calls_per_kept_pair, "", 1.0),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    fn run_set(config: &MineConfig, model: &str) -> serde_json::Value {
+        json!({ "mine": config.parameters(), "model": model, "huginn": env!("CARGO_PKG_VERSION") })
+    }
+
+    #[test]
+    fn a_skipped_video_names_the_settings_it_was_mined_with() {
+        let now = MineConfig::default();
+        assert!(changed_settings(&run_set(&now, "sift"), &run_set(&now, "sift")).is_empty());
+        let mut then = MineConfig {
+            window: 6,
+            ..MineConfig::default()
+        };
+        then.refine.max_calls = 1;
+        assert_eq!(
+            changed_settings(&run_set(&then, "dust3r"), &run_set(&now, "sift")),
+            [
+                "refine.max_calls 1 when mined, 4 now",
+                "window 6 when mined, 20 now",
+                "model \"dust3r\" when mined, \"sift\" now",
+            ]
+        );
+        // A cluster job's set is the config alone, fields left out meaning their defaults.
+        assert!(changed_settings(&json!({}), &run_set(&now, "sift")).is_empty());
+        assert_eq!(
+            changed_settings(&json!({"window": 6}), &run_set(&now, "sift")),
+            ["window 6 when mined, 20 now"]
+        );
+        assert_eq!(
+            changed_settings(&json!({"windw": 6}), &run_set(&now, "sift")),
+            ["a mining config this version cannot read"]
+        );
+    }
 }

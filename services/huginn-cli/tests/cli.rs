@@ -401,13 +401,31 @@ fn mine_then_eval_a_synthetic_video() {
         );
     }
     assert_eq!(pairs_now(), stored);
-    // Mining the same video again skips it (a batch run again resumes), unless --replace.
+    // Mining the same video again skips it (a batch run again resumes), unless --replace,
+    // and says which settings would have changed.
+    let again = huginn(&[
+        "mine",
+        video.to_str().unwrap(),
+        "--db",
+        &db,
+        "--config",
+        config.to_str().unwrap(),
+    ]);
+    assert!(again.status.success(), "{}", text(&again));
+    let said = String::from_utf8_lossy(&again.stdout).into_owned();
+    assert!(
+        said.contains("already mined into this database") && !said.contains("other settings"),
+        "{said}"
+    );
     let again = huginn(&["mine", video.to_str().unwrap(), "--db", &db]);
     assert!(again.status.success(), "{}", text(&again));
+    let said = String::from_utf8_lossy(&again.stdout).into_owned();
     assert!(
-        String::from_utf8_lossy(&again.stdout).contains("already mined into this database"),
-        "{}",
-        text(&again)
+        said.contains("already mined into this database")
+            && said.contains("with other settings (")
+            && said.contains("window 6 when mined, 20 now")
+            && said.contains("refine.max_calls 1 when mined, 4 now"),
+        "{said}"
     );
     // A video that cannot be mined is named and the run goes on with the rest; the exit
     // status says that one failed.
