@@ -303,14 +303,17 @@ fn mine_then_eval_a_synthetic_video() {
     .unwrap();
     let db = format!("sqlite:{}", dir.path().join("m.db").display());
     let video = scene.join("video.mp4");
-    let mine = huginn(&[
-        "mine",
-        video.to_str().unwrap(),
-        "--db",
-        &db,
-        "--config",
-        config.to_str().unwrap(),
-    ]);
+    let mine_as_configured = || {
+        huginn(&[
+            "mine",
+            video.to_str().unwrap(),
+            "--db",
+            &db,
+            "--config",
+            config.to_str().unwrap(),
+        ])
+    };
+    let mine = mine_as_configured();
     assert!(mine.status.success(), "{}", text(&mine));
     let summary = String::from_utf8_lossy(&mine.stdout);
     assert!(
@@ -403,14 +406,7 @@ fn mine_then_eval_a_synthetic_video() {
     assert_eq!(pairs_now(), stored);
     // Mining the same video again skips it (a batch run again resumes), unless --replace,
     // and says which settings would have changed.
-    let again = huginn(&[
-        "mine",
-        video.to_str().unwrap(),
-        "--db",
-        &db,
-        "--config",
-        config.to_str().unwrap(),
-    ]);
+    let again = mine_as_configured();
     assert!(again.status.success(), "{}", text(&again));
     let said = String::from_utf8_lossy(&again.stdout).into_owned();
     assert!(
