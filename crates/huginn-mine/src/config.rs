@@ -325,6 +325,12 @@ impl MineConfig {
     pub fn parameters(&self) -> serde_json::Value {
         serde_json::to_value(self).expect("the config serialises")
     }
+
+    /// The parameter set `huginn mine` stores: the config with the model and Huginn's version
+    /// beside it, as [`MineConfig::from_stored`] reads it back.
+    pub fn run_parameters(&self, model: &str) -> serde_json::Value {
+        serde_json::json!({ "mine": self.parameters(), "model": model, "huginn": env!("CARGO_PKG_VERSION") })
+    }
 }
 
 #[cfg(test)]
@@ -349,8 +355,7 @@ mod tests {
             window: 7,
             ..MineConfig::default()
         };
-        let wrapped = serde_json::json!({"mine": c.parameters(), "model": "sift", "huginn": "0.1.0"});
-        assert_eq!(MineConfig::from_stored(&wrapped).unwrap(), c);
+        assert_eq!(MineConfig::from_stored(&c.run_parameters("sift")).unwrap(), c);
         assert_eq!(MineConfig::from_stored(&c.parameters()).unwrap(), c);
         let partial = MineConfig::from_stored(&serde_json::json!({"rate_fps": 2.0})).unwrap();
         assert_eq!((partial.rate_fps, partial.window), (2.0, 20));

@@ -188,11 +188,7 @@ pub fn mine_videos(
     show_progress: bool,
 ) -> anyhow::Result<MineRun> {
     let config = miner.config().clone();
-    let parameters = serde_json::json!({
-        "mine": config.parameters(),
-        "model": miner.model_name(),
-        "huginn": env!("CARGO_PKG_VERSION"),
-    });
+    let parameters = config.run_parameters(&miner.model_name());
     let sources = refuse_shared_ids(videos)?;
     let store = block_on(async {
         let store = Store::connect(db).await.with_context(|| format!("opening {db}"))?;
@@ -400,7 +396,7 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<huginn_mine::eval::Report> {
     Ok(huginn_mine::eval::evaluate(&truth, &config, &times, &pairs, calls))
 }
 
-/// How this run's parameter set (`{"mine": …, "model": …, "huginn": …}`) differs from the
+/// How this run's parameter set ([`MineConfig::run_parameters`]) differs from the
 /// one a video was mined with, so that a skipped video says when it would come out otherwise.
 /// A cluster job's set is the config alone: only the config is compared then.
 fn changed_settings(mined_with: &serde_json::Value, now: &serde_json::Value) -> Vec<String> {
@@ -513,21 +509,17 @@ mod tests {
     use super::*;
     use serde_json::json;
 
-    fn run_set(config: &MineConfig, model: &str) -> serde_json::Value {
-        json!({ "mine": config.parameters(), "model": model, "huginn": env!("CARGO_PKG_VERSION") })
-    }
-
     #[test]
     fn a_skipped_video_names_the_settings_it_was_mined_with() {
         let now = MineConfig::default();
-        assert!(changed_settings(&run_set(&now, "sift"), &run_set(&now, "sift")).is_empty());
+        assert!(changed_settings(&now.run_parameters("sift"), &now.run_parameters("sift")).is_empty());
         let mut then = MineConfig {
             window: 6,
             ..MineConfig::default()
         };
         then.refine.max_calls = 1;
         assert_eq!(
-            changed_settings(&run_set(&then, "dust3r"), &run_set(&now, "sift")),
+            changed_settings(&then.run_parameters("dust3r"), &now.run_parameters("sift")),
             [
                 "refine.max_calls 1 when mined, 4 now",
                 "window 6 when mined, 20 now",
@@ -535,13 +527,13 @@ mod tests {
             ]
         );
         // A cluster job's set is the config alone, fields left out meaning their defaults.
-        assert!(changed_settings(&json!({}), &run_set(&now, "sift")).is_empty());
+        assert!(changed_settings(&json!({}), &now.run_parameters("sift")).is_empty());
         assert_eq!(
-            changed_settings(&json!({"window": 6}), &run_set(&now, "sift")),
+            changed_settings(&json!({"window": 6}), &now.run_parameters("sift")),
             ["window 6 when mined, 20 now"]
         );
         assert_eq!(
-            changed_settings(&json!({"windw": 6}), &run_set(&now, "sift")),
+            changed_settings(&json!({"windw": 6}), &now.run_parameters("sift")),
             ["a mining config this version cannot read"]
         );
     }
