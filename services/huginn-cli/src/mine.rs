@@ -420,20 +420,17 @@ fn changed_settings(mined_with: &serde_json::Value, now: &serde_json::Value) -> 
 }
 
 /// What evaluation reads from a mining config: the frame pairs searched (the window), the
-/// views cut, and the translation filter's threshold.
+/// views cut, and the translation filter's threshold. Named as in mine.toml; written out
+/// field by field so that a renamed field cannot drop out of the comparison unnoticed.
 fn what_eval_reads(c: &MineConfig) -> serde_json::Value {
-    let serde_json::Value::Object(all) = c.parameters() else {
-        unreachable!("a config serialises as an object")
-    };
-    let read = [
-        "window",
-        "yaws_deg",
-        "pitch_deg",
-        "fov_deg",
-        "size_px",
-        "min_translation_m",
-    ];
-    serde_json::Value::Object(all.into_iter().filter(|(k, _)| read.contains(&k.as_str())).collect())
+    serde_json::json!({
+        "window": c.window,
+        "yaws_deg": c.yaws_deg,
+        "pitch_deg": c.pitch_deg,
+        "fov_deg": c.fov_deg,
+        "size_px": c.size_px,
+        "min_translation_m": c.min_translation_m,
+    })
 }
 
 /// "key stored when mined, given `now`" for each setting whose values differ, nested tables
