@@ -464,7 +464,8 @@ fn http_sources_are_downloaded_and_a_missing_one_fails_for_good() {
     huginn(&[
         "submit",
         &format!("http://127.0.0.1:{port}/videos/remote.mp4"),
-        &format!("http://127.0.0.1:{port}/missing/gone.mp4"),
+        // Signed, as a bucket's URLs are: the signature must not reach the stored error.
+        &format!("http://127.0.0.1:{port}/missing/gone.mp4?X-Amz-Signature=s3cr3t"),
         "--config",
         c.dir.path().join("fast.toml").to_str().unwrap(),
         "--coordinator",
@@ -475,9 +476,10 @@ fn http_sources_are_downloaded_and_a_missing_one_fails_for_good() {
         "gone.mp4=failed remote.mp4=done",
         Duration::from_secs(120),
     );
+    let error = c.db.query("SELECT last_error FROM videos WHERE id = 'gone.mp4'");
     assert!(
-        c.db.query("SELECT last_error FROM videos WHERE id = 'gone.mp4'")
-            .contains("HTTP 404")
+        error.contains("/missing/gone.mp4?…: HTTP 404") && !error.contains("s3cr3t"),
+        "{error}"
     );
     assert!(
         c.db.query("SELECT pair_count FROM videos WHERE id = 'remote.mp4'")

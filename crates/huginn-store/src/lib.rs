@@ -57,8 +57,11 @@ pub enum StoreError {
     #[error("database error: {0}")]
     Database(#[from] sqlx::Error),
     #[error(
-        "video {video_id:?} is stored from {stored}, and this call names {given}: an id names one video \
+        "video {video_id:?} is stored from {}, and this call names {}: an id names one video \
          across the store, so give this one another id{}; nothing was added",
+        // The stored source may be another client's signed URL.
+        redacted_source(stored),
+        redacted_source(given),
         others_too(*others)
     )]
     SourceConflict {

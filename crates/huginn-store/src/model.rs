@@ -85,6 +85,29 @@ pub fn same_source(a: &str, b: &str) -> bool {
     a == b || matches!((without_query(a), without_query(b)), (Some(x), Some(y)) if x == y)
 }
 
+/// A source URI as error messages and logs may show it: a URL (`scheme://…`, but not a
+/// `file://` path) without its query, fragment and user info, with `?…` where a query or
+/// fragment was cut; anything else as it is. A signed URL carries its signature and expiry in
+/// the query, and a URL may carry a password before its `@`, while an error naming the source
+/// reaches logs, the video's `last_error`, the dead letters and other jobs' clients, which
+/// more people read than may fetch the object. What is left still names the object, and
+/// [`same_source`] ignores the query, so no two sources it tells apart look alike here.
+pub fn redacted_source(uri: &str) -> String {
+    let Some((scheme, rest)) = uri.split_once("://") else {
+        return uri.to_owned();
+    };
+    if scheme == "file" {
+        return uri.to_owned();
+    }
+    let (before_query, cut) = match rest.split_once(['?', '#']) {
+        Some((before, _)) => (before, true),
+        None => (rest, false),
+    };
+    let (authority, path) = before_query.split_at(before_query.find('/').unwrap_or(before_query.len()));
+    let host = authority.rsplit_once('@').map_or(authority, |(_, host)| host);
+    format!("{scheme}://{host}{path}{}", if cut { "?…" } else { "" })
+}
+
 /// One sampled frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrameRow {
@@ -323,7 +346,33 @@ impl VideoResults {
 
 #[cfg(test)]
 mod tests {
-    use super::same_source;
+    use super::{redacted_source, same_source};
+
+    #[test]
+    fn a_source_is_shown_without_its_query_fragment_or_user_info() {
+        for (uri, shown) in [
+            ("https://bucket.example/a/clip.mp4", "https://bucket.example/a/clip.mp4"),
+            (
+                "https://bucket.example/a/clip.mp4?X-Amz-Signature=s3cr3t&X-Amz-Expires=60",
+                "https://bucket.example/a/clip.mp4?…",
+            ),
+            (
+                "https://user:s3cr3t@cdn.example:8443/v.mp4#t=5",
+                "https://cdn.example:8443/v.mp4?…",
+            ),
+            ("http://[::1]:8080/v.mp4?token=s3cr3t", "http://[::1]:8080/v.mp4?…"),
+            ("https://tok@cdn.example?sig=s3cr3t", "https://cdn.example?…"),
+            // An @ in the path is not user info.
+            ("https://cdn.example/v@2x.mp4", "https://cdn.example/v@2x.mp4"),
+            ("s3://bucket/v.mp4?X-Amz-Signature=s3cr3t", "s3://bucket/v.mp4?…"),
+            // A file's name is all path, and a YouTube id has no secret.
+            ("file:///data/what?.mp4", "file:///data/what?.mp4"),
+            ("youtube:dQw4w9WgXcQ", "youtube:dQw4w9WgXcQ"),
+            ("/data/clip.mp4", "/data/clip.mp4"),
+        ] {
+            assert_eq!(redacted_source(uri), shown, "{uri}");
+        }
+    }
 
     #[test]
     fn a_source_is_the_same_up_to_a_signed_urls_query() {

@@ -494,6 +494,19 @@ async fn an_id_stored_from_another_source_is_refused_and_nothing_added(t: &TestS
     let signed = |sig: &str| video("s", &format!("https://b.example/s.mp4?sig={sig}"));
     assert_eq!(s.add_videos(job, &[signed("1")]).await.unwrap(), 1);
     assert_eq!(s.add_videos(job, &[signed("2")]).await.unwrap(), 0);
+    // Another object under that id is refused without showing the stored URL's signature,
+    // which may be another client's.
+    let e = s
+        .add_videos(job, &[video("s", "https://b.example/other.mp4?sig=mine")])
+        .await
+        .unwrap_err();
+    let message = e.to_string();
+    assert!(
+        message.contains("https://b.example/s.mp4?…")
+            && message.contains("https://b.example/other.mp4?…")
+            && !message.contains("sig="),
+        "{message}"
+    );
 }
 
 async fn attempts_record_how_each_lease_ended(t: &TestStore) {

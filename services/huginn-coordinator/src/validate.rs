@@ -73,11 +73,25 @@ pub fn videos(videos: &[pb::VideoSpec]) -> Result<Vec<NewVideo>, String> {
             if !seen.insert(v.id.as_str()) {
                 return Err(at("the id appears twice in this call".into()));
             }
-            if !SOURCE_SCHEMES.iter().any(|s| v.source_uri.starts_with(s)) || v.source_uri.len() > 4096 {
+            // Shown without a signed URL's query: errors reach the coordinator's log.
+            let shown = || {
+                huginn_store::redacted_source(&v.source_uri)
+                    .chars()
+                    .take(200)
+                    .collect::<String>()
+            };
+            if !SOURCE_SCHEMES.iter().any(|s| v.source_uri.starts_with(s)) {
                 return Err(at(format!(
-                    "source_uri {:?} must start with one of {} and be at most 4096 bytes",
-                    v.source_uri,
+                    "source_uri {:?} must start with one of {}",
+                    shown(),
                     SOURCE_SCHEMES.join(", ")
+                )));
+            }
+            if v.source_uri.len() > 4096 {
+                return Err(at(format!(
+                    "source_uri {:?} is {} bytes, over the 4096 a source may have",
+                    shown(),
+                    v.source_uri.len()
                 )));
             }
             let finite_positive = |name: &str, x: Option<f64>| match x {
@@ -153,6 +167,12 @@ mod tests {
             e.contains("videos[1]") && e.contains("\"b\"") && e.contains("ftp://x"),
             "{e}"
         );
+        // A signed URL is named without its signature; one too long, by its length.
+        let e = videos(&[spec("s", "ftp://x/s.mp4?sig=s3cr3t")]).unwrap_err();
+        assert!(e.contains("ftp://x/s.mp4?…") && !e.contains("s3cr3t"), "{e}");
+        let long = format!("https://x/{}.mp4", "a".repeat(5000));
+        let e = videos(&[spec("l", &long)]).unwrap_err();
+        assert!(e.contains("5014 bytes, over the 4096") && e.len() < 400, "{e}");
         let e = videos(&[spec("a", "file:///a.mp4"), spec("a", "file:///b.mp4")]).unwrap_err();
         assert!(e.contains("twice"), "{e}");
         assert!(videos(&[]).unwrap_err().contains("empty"));

@@ -62,7 +62,8 @@ pub async fn fetch(
         return youtube(id, video_id, scratch, settings).await;
     }
     Err(permanent(format!(
-        "source {source:?} has a scheme this worker cannot fetch (file://, http(s)://, youtube:)"
+        "source {:?} has a scheme this worker cannot fetch (file://, http(s)://, youtube:)",
+        huginn_store::redacted_source(source)
     )))
 }
 
@@ -98,6 +99,8 @@ fn local(path: &Path, settings: &FetchSettings) -> Result<PathBuf, FetchError> {
 
 async fn http(url: &str, scratch: &Path, settings: &FetchSettings) -> Result<Fetched, FetchError> {
     use tokio::io::AsyncWriteExt;
+    // Every message below names the URL redacted, and reqwest's errors without theirs.
+    let shown = huginn_store::redacted_source(url);
     let client = reqwest::Client::builder()
         .connect_timeout(Duration::from_secs(30))
         .timeout(settings.timeout)
@@ -107,10 +110,10 @@ async fn http(url: &str, scratch: &Path, settings: &FetchSettings) -> Result<Fet
         .get(url)
         .send()
         .await
-        .map_err(|e| transient(format!("{url}: {e}")))?;
+        .map_err(|e| transient(format!("{shown}: {}", e.without_url())))?;
     let status = response.status();
     if !status.is_success() {
-        let message = format!("{url}: HTTP {status}");
+        let message = format!("{shown}: HTTP {status}");
         return Err(
             if status.is_server_error() || status.as_u16() == 429 || status.as_u16() == 408 {
                 transient(message)
@@ -123,7 +126,7 @@ async fn http(url: &str, scratch: &Path, settings: &FetchSettings) -> Result<Fet
         && len > settings.max_bytes
     {
         return Err(permanent(format!(
-            "{url}: {len} bytes is over this worker's limit of {} bytes",
+            "{shown}: {len} bytes is over this worker's limit of {} bytes",
             settings.max_bytes
         )));
     }
@@ -132,15 +135,16 @@ async fn http(url: &str, scratch: &Path, settings: &FetchSettings) -> Result<Fet
         .await
         .map_err(|e| transient(format!("{}: {e}", path.display())))?;
     let mut total = 0u64;
-    while let Some(chunk) = response
-        .chunk()
-        .await
-        .map_err(|e| transient(format!("{url}: the download broke off after {total} bytes: {e}")))?
-    {
+    while let Some(chunk) = response.chunk().await.map_err(|e| {
+        transient(format!(
+            "{shown}: the download broke off after {total} bytes: {}",
+            e.without_url()
+        ))
+    })? {
         total += chunk.len() as u64;
         if total > settings.max_bytes {
             return Err(permanent(format!(
-                "{url}: more than this worker's limit of {} bytes",
+                "{shown}: more than this worker's limit of {} bytes",
                 settings.max_bytes
             )));
         }
@@ -255,6 +259,68 @@ mod tests {
             fetch(&format!("file://{}", link.display()), "v", scratch.path(), &s)
                 .await
                 .is_err()
+        );
+    }
+
+    /// Answers every request on a fresh port with `status`, from a thread.
+    fn answer_with(status: &'static str) -> u16 {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = listener.local_addr().unwrap().port();
+        std::thread::spawn(move || {
+            use std::io::{Read, Write};
+            for mut stream in listener.incoming().flatten() {
+                let _ = stream.read(&mut [0u8; 2048]);
+                let _ = write!(stream, "HTTP/1.0 {status}\r\nContent-Length: 0\r\n\r\n");
+            }
+        });
+        port
+    }
+
+    #[tokio::test]
+    async fn a_failed_download_names_the_url_without_its_signature() {
+        let scratch = tempfile::tempdir().unwrap();
+        let s = settings(vec![]);
+        let port = answer_with("403 Forbidden");
+        let e = fetch(
+            &format!("http://127.0.0.1:{port}/v/clip.mp4?X-Amz-Signature=s3cr3t"),
+            "v",
+            scratch.path(),
+            &s,
+        )
+        .await
+        .unwrap_err();
+        assert!(!e.retryable, "{e}");
+        assert_eq!(
+            e.message,
+            format!("http://127.0.0.1:{port}/v/clip.mp4?…: HTTP 403 Forbidden")
+        );
+        // A connection refused: reqwest's own message names the URL too, unless told not to.
+        let closed = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let e = fetch(
+            &format!("http://127.0.0.1:{closed}/v/clip.mp4?X-Amz-Signature=s3cr3t"),
+            "v",
+            scratch.path(),
+            &s,
+        )
+        .await
+        .unwrap_err();
+        assert!(e.retryable, "{e}");
+        assert!(
+            e.message
+                .starts_with(&format!("http://127.0.0.1:{closed}/v/clip.mp4?…: ")),
+            "{e}"
+        );
+        assert!(!e.message.contains("s3cr3t"), "{e}");
+        let e = fetch("s3://bucket/v.mp4?X-Amz-Signature=s3cr3t", "v", scratch.path(), &s)
+            .await
+            .unwrap_err();
+        assert!(
+            !e.message.contains("s3cr3t") && e.message.contains("s3://bucket/v.mp4?…"),
+            "{e}"
         );
     }
 
