@@ -10,6 +10,12 @@
 //! * **Camera height.** A level 360° camera's "down" is gravity, so the floor is the plane
 //!   below the camera whose normal is (near) vertical. Fit it among the depth samples below the
 //!   horizon and set `σ = known height ÷ fitted height`.
+//!
+//! A frame pair that neither gives a scale (far apart, the floor seen from too different
+//! places) can borrow one from the frame graph: [`chained_scales`] composes the metric poses of
+//! two frame pairs through a frame they share, and where the composition agrees with the pair's
+//! own rotation and translation direction, the composed baseline's length along that direction
+//! is its scale.
 
 use crate::camera::Intrinsics;
 use nalgebra::{Matrix3, Rotation3, Vector3};
@@ -277,6 +283,132 @@ fn refine_plane(
     (normal.y >= s.max_tilt_deg.to_radians().cos() && height > 0.0).then_some((normal, height, inliers.len()))
 }
 
+/// One frame pair's panorama-to-panorama pose, `x_b = R·x_a + t`: metric where a scale was
+/// fitted, otherwise a translation of unknown length (only its direction counts).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FramePose {
+    pub frames: (usize, usize),
+    pub rotation: Rotation3<f64>,
+    pub translation: Vector3<f64>,
+    /// Where the metric translation's scale came from; `None` when it has none.
+    pub metric: Option<ScaleSource>,
+}
+
+/// How far a composed pose may disagree with a frame pair's own before it lends no scale.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ChainSettings {
+    /// Between the composed rotation and the pair's own, degrees.
+    pub max_rotation_deg: f64,
+    /// Between the composed baseline and the pair's own translation direction, degrees.
+    pub max_direction_deg: f64,
+}
+
+impl Default for ChainSettings {
+    fn default() -> Self {
+        Self {
+            max_rotation_deg: 3.0,
+            max_direction_deg: 10.0,
+        }
+    }
+}
+
+/// The angle of `a⁻¹·b`, from its quaternion by `atan2`: `Rotation3::angle_to` takes an
+/// arccosine of the trace, which rounding can push past 1 (a NaN, which agrees with nothing)
+/// for rotations that are equal.
+fn angle_between(a: &Rotation3<f64>, b: &Rotation3<f64>) -> f64 {
+    let q = nalgebra::UnitQuaternion::from_rotation_matrix(&(a.inverse() * b));
+    2.0 * q.imag().norm().atan2(q.w.abs())
+}
+
+/// A scale a frame pair borrowed from the frame graph.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ChainedScale {
+    /// Multiplies the pair's own translation to give metres.
+    pub sigma: f64,
+    /// Where the borrowed poses' scale came from: the camera-height prior if any of them used
+    /// it (the weaker of the two), else the depth model.
+    pub source: ScaleSource,
+    /// How many frames the agreeing compositions went through; `sigma` is their median.
+    pub paths: usize,
+}
+
+/// For every pose without a metric translation, the scale that the metric poses of two frame
+/// pairs through a shared frame k give it: `a → k → b` composes to `R = R_kb·R_ak`,
+/// `t = R_kb·t_ak + t_kb` (each side used forwards or inverted), and where `R` is within
+/// `max_rotation_deg` of the pair's own rotation and `t` within `max_direction_deg` of its
+/// translation, `σ = t·t̂ / |t_own|`. Metric poses, and poses no agreeing path reaches, get
+/// `None`. Only measured scales are borrowed, never borrowed ones, so a borrowed scale's error
+/// is that of two measured baselines, not of a chain of them.
+pub fn chained_scales(poses: &[FramePose], settings: &ChainSettings) -> Vec<Option<ChainedScale>> {
+    // Metric poses by frame pair, each readable in both directions.
+    let mut metric: std::collections::HashMap<(usize, usize), FramePose> = std::collections::HashMap::new();
+    let mut neighbours: std::collections::HashMap<usize, Vec<usize>> = std::collections::HashMap::new();
+    for p in poses.iter().filter(|p| p.metric.is_some()) {
+        let (a, b) = p.frames;
+        let inverse = p.rotation.inverse();
+        metric.insert((a, b), *p);
+        metric.insert(
+            (b, a),
+            FramePose {
+                frames: (b, a),
+                rotation: inverse,
+                translation: -(inverse * p.translation),
+                metric: p.metric,
+            },
+        );
+        neighbours.entry(a).or_default().push(b);
+        neighbours.entry(b).or_default().push(a);
+    }
+    let (max_rotation, min_cos) = (
+        settings.max_rotation_deg.to_radians(),
+        settings.max_direction_deg.to_radians().cos(),
+    );
+    poses
+        .iter()
+        .map(|p| {
+            if p.metric.is_some() {
+                return None;
+            }
+            let (a, b) = p.frames;
+            let own_length = p.translation.norm();
+            if !(own_length > 0.0 && own_length.is_finite()) {
+                return None;
+            }
+            let direction = p.translation / own_length;
+            let mut sigmas = Vec::new();
+            let mut camera_height = false;
+            let mut through: Vec<usize> = neighbours.get(&a).cloned().unwrap_or_default();
+            through.sort_unstable();
+            through.dedup();
+            for k in through {
+                let (Some(ak), Some(kb)) = (metric.get(&(a, k)), metric.get(&(k, b))) else {
+                    continue;
+                };
+                let rotation = kb.rotation * ak.rotation;
+                let translation = kb.rotation * ak.translation + kb.translation;
+                let length = translation.norm();
+                let agrees = angle_between(&rotation, &p.rotation) <= max_rotation
+                    && length > 0.0
+                    && translation.dot(&direction) >= min_cos * length;
+                if agrees {
+                    sigmas.push((translation.dot(&direction) / own_length, 1.0));
+                    camera_height |= [ak.metric, kb.metric].contains(&Some(ScaleSource::CameraHeight));
+                }
+            }
+            let sigma = weighted_median(&sigmas)?;
+            Some(ChainedScale {
+                sigma,
+                source: if camera_height {
+                    ScaleSource::CameraHeight
+                } else {
+                    ScaleSource::DepthModel
+                },
+                paths: sigmas.len(),
+            })
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -409,6 +541,84 @@ mod tests {
         let fit = fit_floor(&pooled, &settings).unwrap();
         assert!((fit.sigma - 0.4).abs() < 0.002, "{fit:?}");
         assert!(fit.support >= 4 * (settings.min_inliers - 2) - 1);
+    }
+
+    /// Frame poses of cameras at `centres` turned by `yaws` (radians, about the vertical, with
+    /// a little roll): `x_i = R_i·(x_world − c_i)`, so `R_ab = R_b·R_aᵀ` and `t_ab = R_b·(c_a − c_b)`.
+    fn frame_pose(centres: &[Vector3<f64>], yaws: &[f64], (a, b): (usize, usize)) -> FramePose {
+        let turn = |i: usize| Rotation3::from_euler_angles(0.02 * i as f64, yaws[i], 0.0);
+        FramePose {
+            frames: (a, b),
+            rotation: turn(b) * turn(a).inverse(),
+            translation: turn(b) * (centres[a] - centres[b]),
+            metric: Some(ScaleSource::CameraHeight),
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn a_chained_scale_recovers_the_baseline_of_a_consistent_graph(
+            centres in prop::collection::vec((-20.0f64..20.0, -0.3f64..0.3, -20.0f64..20.0), 4..7),
+            yaws in prop::collection::vec(-3.1f64..3.1, 7),
+            unit in 0.05f64..20.0,
+        ) {
+            let centres: Vec<Vector3<f64>> = centres.iter().map(|&(x, y, z)| Vector3::new(x, y, z)).collect();
+            let n = centres.len();
+            prop_assume!((centres[0] - centres[n - 1]).norm() > 0.5);
+            // Every frame pair metric, except (0, n−1), whose translation has an arbitrary unit.
+            let mut poses: Vec<FramePose> = (0..n)
+                .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
+                .map(|pair| frame_pose(&centres, &yaws, pair))
+                .collect();
+            let last = poses.iter().position(|p| p.frames == (0, n - 1)).unwrap();
+            let truth = poses[last].translation;
+            poses[last].translation = truth / unit;
+            poses[last].metric = None;
+            let chained = chained_scales(&poses, &ChainSettings::default());
+            for (i, c) in chained.iter().enumerate() {
+                prop_assert_eq!(c.is_some(), i == last, "pose {} of {}: {:?}", i, poses.len(), c);
+            }
+            let c = chained[last].unwrap();
+            prop_assert!((c.sigma - unit).abs() <= 1e-6 * unit, "{:?} against {}", c, unit);
+            prop_assert_eq!(c.paths, n - 2);
+            prop_assert_eq!(c.source, ScaleSource::CameraHeight);
+        }
+    }
+
+    #[test]
+    fn a_composition_that_disagrees_lends_no_scale() {
+        let centres = [
+            Vector3::zeros(),
+            Vector3::new(1.0, 0.0, 2.0),
+            Vector3::new(0.5, 0.0, 4.0),
+        ];
+        let yaws = [0.0, 0.3, 0.5];
+        let pose = |pair| frame_pose(&centres, &yaws, pair);
+        let mut unscaled = pose((0, 2));
+        unscaled.metric = None;
+        let settings = ChainSettings::default();
+        let with = |ak: FramePose, kb: FramePose| chained_scales(&[ak, kb, unscaled], &settings)[2];
+        // Through frame 1 (each side read forwards or backwards): the baseline itself.
+        let depth = |mut p: FramePose| {
+            p.metric = Some(ScaleSource::DepthModel);
+            p
+        };
+        let through = with(depth(pose((0, 1))), depth(pose((1, 2)))).unwrap();
+        assert!((through.sigma - 1.0).abs() < 1e-9 && through.source == ScaleSource::DepthModel);
+        let backwards = with(pose((1, 0)), pose((2, 1))).unwrap();
+        assert!((backwards.sigma - 1.0).abs() < 1e-9 && backwards.source == ScaleSource::CameraHeight);
+        // A rotation 5° off, or a baseline pointing 15° away, is another geometry.
+        let mut turned = pose((1, 2));
+        turned.rotation = Rotation3::from_euler_angles(0.0, 5f64.to_radians(), 0.0) * turned.rotation;
+        assert!(with(pose((0, 1)), turned).is_none());
+        let mut swung = pose((1, 2));
+        swung.translation = Rotation3::from_euler_angles(0.0, 0.6, 0.0) * swung.translation;
+        assert!(with(pose((0, 1)), swung).is_none());
+        // Nothing to borrow from: one side unscaled, or no shared frame.
+        let mut half = pose((1, 2));
+        half.metric = None;
+        assert!(chained_scales(&[pose((0, 1)), half, unscaled], &settings)[2].is_none());
+        assert!(chained_scales(&[pose((0, 1)), unscaled], &settings)[1].is_none());
     }
 
     #[test]

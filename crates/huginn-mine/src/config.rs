@@ -112,6 +112,39 @@ impl Default for PrefilterConfig {
     }
 }
 
+/// Frame pairs whose own views give no scale borrow one from two metric frame pairs through a
+/// frame they share, where the composed pose agrees with their own
+/// (`huginn_core::scale::chained_scales`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BorrowScaleConfig {
+    pub enabled: bool,
+    /// Most angle between the composed rotation and the frame pair's own, degrees.
+    pub max_rotation_deg: f64,
+    /// Most angle between the composed baseline and the frame pair's translation, degrees.
+    pub max_direction_deg: f64,
+}
+
+impl Default for BorrowScaleConfig {
+    fn default() -> Self {
+        let chain = huginn_core::scale::ChainSettings::default();
+        Self {
+            enabled: true,
+            max_rotation_deg: chain.max_rotation_deg,
+            max_direction_deg: chain.max_direction_deg,
+        }
+    }
+}
+
+impl BorrowScaleConfig {
+    pub fn chain_settings(&self) -> huginn_core::scale::ChainSettings {
+        huginn_core::scale::ChainSettings {
+            max_rotation_deg: self.max_rotation_deg,
+            max_direction_deg: self.max_direction_deg,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PropagationConfig {
@@ -158,6 +191,7 @@ pub struct MineConfig {
     pub pool_floor_per_frame_pair: bool,
     /// Pairs whose metric translation is shorter are near-duplicates and dropped.
     pub min_translation_m: f64,
+    pub borrow_scale: BorrowScaleConfig,
     pub refine: RefineConfig,
     pub propagation: PropagationConfig,
     /// Panoramas are resampled to this width before views are cut (enough for 512-pixel views
@@ -184,6 +218,7 @@ impl Default for MineConfig {
             camera_height_m: 1.6,
             pool_floor_per_frame_pair: true,
             min_translation_m: 0.25,
+            borrow_scale: BorrowScaleConfig::default(),
             refine: RefineConfig::default(),
             propagation: PropagationConfig::default(),
             working_width: 2048,
@@ -289,6 +324,19 @@ impl MineConfig {
         }
         if !(self.min_translation_m >= 0.0 && self.min_translation_m.is_finite()) {
             return bad(format!("min_translation_m {} must be ≥ 0", self.min_translation_m));
+        }
+        let b = &self.borrow_scale;
+        if !(b.max_rotation_deg > 0.0 && b.max_rotation_deg <= 180.0) {
+            return bad(format!(
+                "borrow_scale.max_rotation_deg {} must be in (0, 180]",
+                b.max_rotation_deg
+            ));
+        }
+        if !(b.max_direction_deg > 0.0 && b.max_direction_deg < 90.0) {
+            return bad(format!(
+                "borrow_scale.max_direction_deg {} must be in (0, 90)",
+                b.max_direction_deg
+            ));
         }
         if self.working_width < 256 || !self.working_width.is_multiple_of(2) {
             return bad(format!("working_width {} must be even and ≥ 256", self.working_width));

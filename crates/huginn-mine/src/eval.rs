@@ -33,8 +33,12 @@ pub struct Report {
     pub recall: f64,
     pub median_rotation_error_deg: Option<f64>,
     pub median_direction_error_deg: Option<f64>,
+    /// Over every correct pair with a scale, fitted or borrowed.
     pub median_scale_error: Option<f64>,
     pub scaled_pairs: usize,
+    /// Over the correct pairs whose scale was borrowed from neighbouring frame pairs.
+    pub median_borrowed_scale_error: Option<f64>,
+    pub borrowed_scale_pairs: usize,
     pub propagated_pairs: usize,
     pub model_calls: Option<f64>,
     pub model_calls_per_kept_pair: Option<f64>,
@@ -131,7 +135,7 @@ pub fn evaluate(
 ) -> Report {
     let mut oracle = Oracle::new(truth);
     let (mut correct, mut rotation, mut direction, mut scale) = (0, Vec::new(), Vec::new(), Vec::new());
-    let mut scaled = 0;
+    let (mut scaled, mut borrowed) = (0, Vec::new());
     let mut stored_keys = BTreeSet::new();
     for p in pairs {
         stored_keys.insert((p.time_a_s.to_bits(), p.time_b_s.to_bits(), p.view_a, p.view_b));
@@ -158,7 +162,11 @@ pub fn evaluate(
                         .acos()
                         .to_degrees(),
                 );
-                scale.push((t.norm() - truth_t.norm()).abs() / truth_t.norm());
+                let error = (t.norm() - truth_t.norm()).abs() / truth_t.norm();
+                scale.push(error);
+                if p.scale_borrowed {
+                    borrowed.push(error);
+                }
             }
         }
     }
@@ -182,6 +190,8 @@ pub fn evaluate(
         median_direction_error_deg: median(direction),
         median_scale_error: median(scale),
         scaled_pairs: scaled,
+        borrowed_scale_pairs: pairs.iter().filter(|p| p.scale_borrowed).count(),
+        median_borrowed_scale_error: median(borrowed),
         propagated_pairs: pairs.iter().filter(|p| p.found_by == "propagation").count(),
         model_calls,
         model_calls_per_kept_pair: model_calls

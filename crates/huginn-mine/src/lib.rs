@@ -69,6 +69,8 @@ pub struct Summary {
     pub near_duplicates: usize,
     /// Kept without any metric scale (translation unknown), never silently dropped.
     pub unscaled: usize,
+    /// Kept with a scale borrowed from neighbouring frame pairs (`borrow_scale`).
+    pub borrowed_scales: usize,
     pub refined: usize,
     /// Kept pairs whose first call fell short of τ and whose refined views passed.
     pub rescued: usize,
@@ -85,7 +87,8 @@ impl std::fmt::Display for Summary {
             f,
             "{} frames, {} model calls ({} window, {} refinement, {} propagation) and {} coarse estimates, \
              {} pairs kept ({} by propagation, {} near misses rescued by refinement) over {} frame pairs, \
-             {} without a metric scale, {} near-duplicates dropped",
+             {} without a metric scale ({} more borrowed one from neighbouring frame pairs), \
+             {} near-duplicates dropped",
             self.frames,
             self.model_calls,
             self.window_calls,
@@ -97,6 +100,7 @@ impl std::fmt::Display for Summary {
             self.rescued,
             self.frame_pairs_kept,
             self.unscaled,
+            self.borrowed_scales,
             self.near_duplicates
         )
     }
@@ -162,6 +166,8 @@ struct Kept {
     translation_m: Option<Vector3<f64>>,
     sigma: Option<f64>,
     source: ScaleSource,
+    /// The scale came from neighbouring frame pairs.
+    borrowed: bool,
     found_by: FoundBy,
 }
 
@@ -370,11 +376,15 @@ impl Miner {
                 }
             }
         }
+        if self.config.borrow_scale.enabled {
+            borrow_scales(&mut kept, &self.config, &mut summary);
+        }
         summary.frames = frame_rows.len();
         summary.kept = kept.len();
         summary.kept_by_window = kept.iter().filter(|k| k.found_by == FoundBy::Window).count();
         summary.kept_by_propagation = kept.len() - summary.kept_by_window;
         summary.unscaled = kept.iter().filter(|k| k.source == ScaleSource::None).count();
+        summary.borrowed_scales = kept.iter().filter(|k| k.borrowed).count();
         summary.frame_pairs_kept = kept.iter().map(|k| (k.t, k.u)).collect::<BTreeSet<_>>().len();
         counters.pairs_evaluated = summary.model_calls;
         progress(&counters);
@@ -546,6 +556,7 @@ impl Miner {
                 translation_m,
                 sigma,
                 source,
+                borrowed: false,
                 found_by,
             });
         }
@@ -697,6 +708,7 @@ impl Miner {
                     translation_m: k.translation_m.map(Into::into),
                     sigma: k.sigma,
                     scale_source: k.source,
+                    scale_borrowed: k.borrowed,
                     found_by: k.found_by,
                     refined,
                     model_name: model_name.clone(),
@@ -777,11 +789,21 @@ fn pooled_floor_scale<'a>(
 /// The panorama-to-panorama pose of a frame pair from its view pairs. A view pair's
 /// `x_b = R·x_a + t` becomes, in the panoramas' frames (`x_p = P·x_camera`),
 /// `x_pu = (P_b·R·P_aᵀ)·x_pt + P_b·t`. Rotations are averaged as μ-weighted quaternions,
-/// metric translations as a μ-weighted mean.
-fn frame_pair(frame_a: u32, frame_b: u32, list: &[&Kept]) -> FramePairRow {
+/// metric translations as a μ-weighted mean, and so are the translations' directions (every
+/// view pair has one, in its own unit).
+struct PanoPose {
+    rotation: Rotation3<f64>,
+    /// Metric translation, mean σ and where the scale came from, if any view pair has one.
+    metric: Option<(Vector3<f64>, f64, ScaleSource)>,
+    /// Unit direction of the translation; `None` if the directions cancel out.
+    direction: Option<Vector3<f64>>,
+}
+
+fn pano_pose(list: &[&Kept]) -> PanoPose {
     let mut q_sum = nalgebra::Vector4::zeros();
     let mut reference: Option<UnitQuaternion<f64>> = None;
     let (mut t_sum, mut t_weight, mut sigma_sum) = (Vector3::zeros(), 0.0, 0.0);
+    let mut direction_sum = Vector3::zeros();
     let mut source = ScaleSource::None;
     for k in list {
         let pose = k.estimate.pose.expect("kept pairs have a pose");
@@ -798,6 +820,9 @@ fn frame_pair(frame_a: u32, frame_b: u32, list: &[&Kept]) -> FramePairRow {
         };
         let w = k.estimate.confidence.max(1e-9);
         q_sum += q.coords * w;
+        if let Some(t) = pose.translation.and_then(|t| t.try_normalize(0.0)) {
+            direction_sum += (pb * t) * w;
+        }
         if let (Some(t), Some(s)) = (k.translation_m, k.sigma) {
             t_sum += (pb * t) * w;
             sigma_sum += s * w;
@@ -806,15 +831,87 @@ fn frame_pair(frame_a: u32, frame_b: u32, list: &[&Kept]) -> FramePairRow {
         }
     }
     let mean = UnitQuaternion::from_quaternion(nalgebra::Quaternion::from(q_sum));
+    PanoPose {
+        rotation: mean.to_rotation_matrix(),
+        metric: (t_weight > 0.0).then(|| (t_sum / t_weight, sigma_sum / t_weight, source)),
+        direction: direction_sum.try_normalize(1e-12),
+    }
+}
+
+fn frame_pair(frame_a: u32, frame_b: u32, list: &[&Kept]) -> FramePairRow {
+    let pose = pano_pose(list);
     FramePairRow {
         frame_a,
         frame_b,
-        rotation: Quaternion::from_rotation(&mean.to_rotation_matrix()),
-        translation_m: (t_weight > 0.0).then(|| (t_sum / t_weight).into()),
-        sigma: (t_weight > 0.0).then(|| sigma_sum / t_weight),
-        scale_source: source,
+        rotation: Quaternion::from_rotation(&pose.rotation),
+        translation_m: pose.metric.map(|(t, _, _)| t.into()),
+        sigma: pose.metric.map(|(_, s, _)| s),
+        scale_source: pose.metric.map_or(ScaleSource::None, |(_, _, source)| source),
+        // All of a frame pair's view pairs borrow its scale, or none.
+        scale_borrowed: list.iter().any(|k| k.borrowed),
         view_pairs: list.len() as u32,
     }
+}
+
+/// Frame pairs none of whose view pairs has a scale borrow one from the frame pairs that have
+/// a fitted one (`huginn_core::scale::chained_scales`): every view pair of the frame pair gets
+/// the borrowed baseline along its own translation. A borrowed baseline under
+/// `min_translation_m` makes its view pairs near-duplicates, dropped as the others are.
+fn borrow_scales(kept: &mut Vec<Kept>, config: &MineConfig, summary: &mut Summary) {
+    let mut by_frames: BTreeMap<(usize, usize), Vec<usize>> = BTreeMap::new();
+    for (n, k) in kept.iter().enumerate() {
+        by_frames.entry((k.t, k.u)).or_default().push(n);
+    }
+    let mut poses = Vec::new();
+    let mut members = Vec::new();
+    for (&frames, list) in &by_frames {
+        let pose = pano_pose(&list.iter().map(|&n| &kept[n]).collect::<Vec<_>>());
+        let (translation, metric) = match (pose.metric, pose.direction) {
+            (Some((t, _, ScaleSource::DepthModel)), _) => (t, Some(CoreScaleSource::DepthModel)),
+            (Some((t, _, ScaleSource::CameraHeight)), _) => (t, Some(CoreScaleSource::CameraHeight)),
+            (None, Some(direction)) => (direction, None),
+            // A scale from elsewhere (the truth, in tests) is neither lent nor replaced.
+            _ => continue,
+        };
+        poses.push(huginn_core::scale::FramePose {
+            frames,
+            rotation: pose.rotation,
+            translation,
+            metric,
+        });
+        members.push(list.clone());
+    }
+    let chained = huginn_core::scale::chained_scales(&poses, &config.borrow_scale.chain_settings());
+    let mut drop = vec![false; kept.len()];
+    for (scale, list) in chained.iter().zip(&members) {
+        // The direction was a unit vector, so σ is the baseline in metres.
+        let Some(scale) = scale else { continue };
+        let baseline_m = scale.sigma;
+        for &n in list {
+            let k = &mut kept[n];
+            let Some(t) = k.estimate.pose.and_then(|p| p.translation) else {
+                continue;
+            };
+            if baseline_m < config.min_translation_m {
+                drop[n] = true;
+                summary.near_duplicates += 1;
+                continue;
+            }
+            let sigma = baseline_m / t.norm();
+            k.translation_m = Some(t * sigma);
+            k.sigma = Some(sigma);
+            k.source = match scale.source {
+                CoreScaleSource::DepthModel => ScaleSource::DepthModel,
+                CoreScaleSource::CameraHeight => ScaleSource::CameraHeight,
+            };
+            k.borrowed = true;
+        }
+    }
+    let mut n = 0;
+    kept.retain(|_| {
+        n += 1;
+        !drop[n - 1]
+    });
 }
 
 #[cfg(test)]

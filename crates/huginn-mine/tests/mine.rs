@@ -96,7 +96,7 @@ impl DepthModel for TruthDepth {
 #[test]
 fn mining_synthetic_scenes_meets_the_goals() {
     let mut rows = Vec::new();
-    let mut rescued = 0;
+    let (mut rescued, mut borrowed_scales) = (0, 0);
     for kind in [SceneKind::Street, SceneKind::Room, SceneKind::Loop] {
         let dir = tempfile::tempdir().unwrap();
         let truth = synth(dir.path(), kind, 3, 7.0);
@@ -114,6 +114,12 @@ fn mining_synthetic_scenes_meets_the_goals() {
         // The camera-height prior, one floor per frame pair: within 10% (the goal).
         let scale = r.median_scale_error.expect("some pairs are scaled");
         assert!(scale <= 0.10, "{}: median scale error {scale:.3}", kind.name());
+        // Scales borrowed through a shared frame add two fitted baselines' errors: 14% on
+        // the street, 10% on the loop (and the room needs none).
+        if let Some(borrowed) = r.median_borrowed_scale_error {
+            assert!(borrowed <= 0.2, "{}: borrowed scale error {borrowed:.3}", kind.name());
+        }
+        borrowed_scales += mined.summary.borrowed_scales;
         rows.push(r);
         rescued += mined.summary.rescued;
         // Every stored pair is complete and its scale source is explicit.
@@ -127,6 +133,19 @@ fn mining_synthetic_scenes_meets_the_goals() {
             mined.summary.unscaled,
             mined.pairs.iter().filter(|p| p.translation_m.is_none()).count()
         );
+        assert_eq!(
+            mined.summary.borrowed_scales,
+            mined.pairs.iter().filter(|p| p.scale_borrowed).count()
+        );
+        // A frame pair borrowed its scale exactly when its view pairs did.
+        for fp in &mined.frame_pairs {
+            let views = mined
+                .pairs
+                .iter()
+                .filter(|p| (p.frame_a, p.frame_b) == (fp.frame_a, fp.frame_b));
+            assert!(views.clone().all(|p| p.scale_borrowed == fp.scale_borrowed), "{fp:?}");
+            assert!(!fp.scale_borrowed || fp.translation_m.is_some(), "{fp:?}");
+        }
         assert!(!mined.frame_pairs.is_empty());
     }
     let all = |f: fn(&Report) -> Option<f64>| {
@@ -154,6 +173,8 @@ fn mining_synthetic_scenes_meets_the_goals() {
     assert!(recall >= 0.87, "recall {recall:.3}");
     // Near misses are refined, and some pass: the room scene's rescue them.
     assert!(rescued >= 1, "no near miss was rescued by refinement");
+    // The street's and the loop's far frame pairs see no floor from both frames.
+    assert!(borrowed_scales >= 10, "{borrowed_scales} pairs borrowed a scale");
     assert!(rotation <= 0.5, "rotation {rotation:.2}°");
     assert!(direction <= 3.0, "direction {direction:.2}°");
 }

@@ -220,6 +220,8 @@ pub struct StoredPair {
     pub rotation: Quaternion,
     pub translation_m: Option<[f64; 3]>,
     pub scale_source: String,
+    /// The scale came from neighbouring frame pairs ([`PairRow::scale_borrowed`]).
+    pub scale_borrowed: bool,
     pub found_by: String,
     pub refined: bool,
 }
@@ -242,6 +244,7 @@ impl From<&PairRow> for StoredPair {
             rotation: row.rotation,
             translation_m: row.translation_m,
             scale_source: row.scale_source.as_str().into(),
+            scale_borrowed: row.scale_borrowed,
             found_by: row.found_by.as_str().into(),
             refined: row.refined,
         }

@@ -148,6 +148,9 @@ pub struct PairRow {
     pub translation_m: Option<[f64; 3]>,
     pub sigma: Option<f64>,
     pub scale_source: ScaleSource,
+    /// The scale was not fitted to this frame pair's own views but borrowed from the metric
+    /// poses of two frame pairs through a frame they share (`scale_source` is theirs).
+    pub scale_borrowed: bool,
     pub found_by: FoundBy,
     pub refined: bool,
     pub model_name: String,
@@ -171,6 +174,8 @@ pub struct FramePairRow {
     pub translation_m: Option<[f64; 3]>,
     pub sigma: Option<f64>,
     pub scale_source: ScaleSource,
+    /// As [`PairRow::scale_borrowed`].
+    pub scale_borrowed: bool,
     /// How many view pairs support it.
     pub view_pairs: u32,
 }
@@ -212,7 +217,7 @@ fn check_pose(
     q: &Quaternion,
     t: &Option<[f64; 3]>,
     sigma: Option<f64>,
-    source: ScaleSource,
+    (source, borrowed): (ScaleSource, bool),
 ) -> Result<(), RowProblem> {
     let bad = |problem: String| RowProblem {
         row: row.to_owned(),
@@ -234,6 +239,9 @@ fn check_pose(
             if t.is_some() { "present" } else { "missing" },
             source.as_str()
         )));
+    }
+    if borrowed && t.is_none() {
+        return Err(bad("scale borrowed but no translation".into()));
     }
     if let Some(s) = sigma
         && !(s.is_finite() && s > 0.0)
@@ -320,7 +328,13 @@ impl VideoResults {
                     problem: format!("view of {}° and {} px is not a valid view", p.fov_deg, p.size_px),
                 });
             }
-            check_pose(&row, &p.rotation, &p.translation_m, p.sigma, p.scale_source)?;
+            check_pose(
+                &row,
+                &p.rotation,
+                &p.translation_m,
+                p.sigma,
+                (p.scale_source, p.scale_borrowed),
+            )?;
             if !keys.insert((p.frame_a, p.frame_b, p.view_a, p.view_b)) {
                 return Err(RowProblem {
                     row,
@@ -332,7 +346,13 @@ impl VideoResults {
         for fp in &self.frame_pairs {
             let row = format!("frame pair ({}, {})", fp.frame_a, fp.frame_b);
             order(&row, fp.frame_a, fp.frame_b)?;
-            check_pose(&row, &fp.rotation, &fp.translation_m, fp.sigma, fp.scale_source)?;
+            check_pose(
+                &row,
+                &fp.rotation,
+                &fp.translation_m,
+                fp.sigma,
+                (fp.scale_source, fp.scale_borrowed),
+            )?;
             if fp.view_pairs == 0 || !keys.insert((fp.frame_a, fp.frame_b)) {
                 return Err(RowProblem {
                     row,

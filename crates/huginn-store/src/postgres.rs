@@ -136,6 +136,7 @@ pub(crate) async fn commit(
                         &t.map(|t| t[2]),
                         &fp.sigma,
                         &text(fp.scale_source.as_str()),
+                        &fp.scale_borrowed,
                         &fp.view_pairs,
                         &lease.epoch,
                     ],
@@ -172,11 +173,10 @@ pub(crate) async fn commit(
 pub const PAIR_COLUMNS: &str = "video_id, frame_a, frame_b, view_a, view_b, time_a_s, time_b_s, \
     yaw_a_deg, pitch_a_deg, yaw_b_deg, pitch_b_deg, initial_yaw_a_deg, initial_pitch_a_deg, initial_yaw_b_deg, \
     initial_pitch_b_deg, fov_deg, size_px, mu, qw, qx, qy, qz, rotation_deg, tx_m, ty_m, tz_m, translation_norm_m, sigma, \
-    scale_source, found_by, \
+    scale_source, scale_borrowed, found_by, \
     refined, model_name, model_version, parameter_set_id, lease_epoch";
 
-const FRAME_PAIR_COLUMNS: &str =
-    "video_id, frame_a, frame_b, qw, qx, qy, qz, tx_m, ty_m, tz_m, sigma, scale_source, view_pairs, lease_epoch";
+const FRAME_PAIR_COLUMNS: &str = "video_id, frame_a, frame_b, qw, qx, qy, qz, tx_m, ty_m, tz_m, sigma, scale_source, scale_borrowed, view_pairs, lease_epoch";
 
 /// One pair as a COPY text row (public for the benchmark, which copies the same bytes into
 /// a bare table).
@@ -215,6 +215,7 @@ pub fn pair_row(buf: &mut String, video_id: &str, p: &PairRow, parameter_set_id:
             &p.translation_norm_m(),
             &p.sigma,
             &text(p.scale_source.as_str()),
+            &p.scale_borrowed,
             &text(p.found_by.as_str()),
             &p.refined,
             &text(&p.model_name),

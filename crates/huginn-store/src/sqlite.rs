@@ -93,7 +93,7 @@ pub(crate) async fn commit(
             .execute(&mut *tx)
             .await?;
     }
-    let placeholders = vec!["?"; 35].join(", ");
+    let placeholders = vec!["?"; 36].join(", ");
     let insert_pair = format!(
         "INSERT INTO pairs ({}) VALUES ({placeholders})",
         crate::postgres::PAIR_COLUMNS
@@ -130,6 +130,7 @@ pub(crate) async fn commit(
             .bind(p.translation_norm_m())
             .bind(p.sigma)
             .bind(p.scale_source.as_str())
+            .bind(p.scale_borrowed)
             .bind(p.found_by.as_str())
             .bind(p.refined)
             .bind(&p.model_name)
@@ -146,8 +147,8 @@ pub(crate) async fn commit(
         let t = fp.translation_m;
         sqlx::query(
             "INSERT INTO frame_pairs (video_id, frame_a, frame_b, qw, qx, qy, qz, tx_m, ty_m, tz_m, sigma, scale_source,
-                                      view_pairs, lease_epoch)
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                                      scale_borrowed, view_pairs, lease_epoch)
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
         )
         .bind(v)
         .bind(fp.frame_a)
@@ -161,6 +162,7 @@ pub(crate) async fn commit(
         .bind(t.map(|t| t[2]))
         .bind(fp.sigma)
         .bind(fp.scale_source.as_str())
+        .bind(fp.scale_borrowed)
         .bind(fp.view_pairs)
         .bind(lease.epoch)
         .execute(&mut *tx)

@@ -155,6 +155,7 @@ fn results(store_params: i64, frames: u32, tag: &str) -> VideoResults {
                 translation_m: Some([0.0, 0.0, 0.5 + a as f64 * 0.1]),
                 sigma: Some(1.7),
                 scale_source: ScaleSource::CameraHeight,
+                scale_borrowed: a % 4 == 1,
                 found_by: if a % 3 == 0 {
                     FoundBy::Propagation
                 } else {
@@ -172,6 +173,7 @@ fn results(store_params: i64, frames: u32, tag: &str) -> VideoResults {
             translation_m: None,
             sigma: None,
             scale_source: ScaleSource::None,
+            scale_borrowed: false,
             view_pairs: 2,
         });
     }
@@ -250,8 +252,9 @@ async fn stored_pairs_read_back_as_written(t: &TestStore) {
         );
         assert!((r.rotation.w - e.rotation.w).abs() < 1e-12 && (r.mu - e.mu).abs() < 1e-12);
         assert_eq!(r.translation_m.is_some(), e.translation_m.is_some());
-        assert_eq!(r.refined, e.refined);
+        assert_eq!((r.refined, r.scale_borrowed), (e.refined, e.scale_borrowed));
     }
+    assert!(read.iter().any(|p| p.scale_borrowed) && read.iter().any(|p| !p.scale_borrowed));
     assert_eq!(s.summary("v0").await.unwrap(), Some(written.summary.clone()));
     assert_eq!(s.frame_times("v0").await.unwrap().len(), 5);
     assert!(s.stored_pairs("nope").await.unwrap().is_empty());
@@ -388,6 +391,15 @@ async fn bad_rows_are_refused_with_clear_errors(t: &TestStore) {
     unscaled.pairs[0].scale_source = ScaleSource::None;
     let e = s.commit(&lease, &unscaled).await.unwrap_err().to_string();
     assert!(e.contains("translation present but scale source none"), "{e}");
+
+    // A borrowed scale is a scale: a frame pair without a translation cannot have borrowed one.
+    let mut borrowed = good.clone();
+    borrowed.frame_pairs[0].scale_borrowed = true;
+    let e = s.commit(&lease, &borrowed).await.unwrap_err().to_string();
+    assert!(
+        e.contains("frame pair (0, 1)") && e.contains("scale borrowed but no translation"),
+        "{e}"
+    );
 
     let mut orphan = good.clone();
     orphan.parameter_set_id = 9_999;

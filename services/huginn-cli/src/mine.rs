@@ -484,6 +484,7 @@ pub fn format_report(r: &huginn_mine::eval::Report) -> String {
          rotation error (median)   {}\n\
          direction error (median)  {}\n\
          metric scale error (med.) {}  ({} pairs with a scale)\n\
+         borrowed scale error      {}  ({} pairs borrowed a scale)\n\
          found by propagation      {}\n\
          model calls per kept pair {}\n",
         r.stored_pairs,
@@ -496,6 +497,8 @@ pub fn format_report(r: &huginn_mine::eval::Report) -> String {
         opt(r.median_direction_error_deg, "°", 1.0),
         opt(r.median_scale_error, "%", 100.0),
         r.scaled_pairs,
+        opt(r.median_borrowed_scale_error, "%", 100.0),
+        r.borrowed_scale_pairs,
         r.propagated_pairs,
         opt(r.model_calls_per_kept_pair, "", 1.0),
     )
