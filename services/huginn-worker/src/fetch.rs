@@ -280,15 +280,9 @@ mod tests {
     async fn a_failed_download_names_the_url_without_its_signature() {
         let scratch = tempfile::tempdir().unwrap();
         let s = settings(vec![]);
+        let signed = |port: u16| format!("http://127.0.0.1:{port}/v/clip.mp4?X-Amz-Signature=s3cr3t");
         let port = answer_with("403 Forbidden");
-        let e = fetch(
-            &format!("http://127.0.0.1:{port}/v/clip.mp4?X-Amz-Signature=s3cr3t"),
-            "v",
-            scratch.path(),
-            &s,
-        )
-        .await
-        .unwrap_err();
+        let e = fetch(&signed(port), "v", scratch.path(), &s).await.unwrap_err();
         assert!(!e.retryable, "{e}");
         assert_eq!(
             e.message,
@@ -300,14 +294,7 @@ mod tests {
             .local_addr()
             .unwrap()
             .port();
-        let e = fetch(
-            &format!("http://127.0.0.1:{closed}/v/clip.mp4?X-Amz-Signature=s3cr3t"),
-            "v",
-            scratch.path(),
-            &s,
-        )
-        .await
-        .unwrap_err();
+        let e = fetch(&signed(closed), "v", scratch.path(), &s).await.unwrap_err();
         assert!(e.retryable, "{e}");
         assert!(
             e.message
