@@ -342,7 +342,9 @@ pub struct ChainedScale {
 pub fn chained_scales(poses: &[FramePose], settings: &ChainSettings) -> Vec<Option<ChainedScale>> {
     // Metric poses by frame pair, each readable in both directions.
     let mut metric: std::collections::HashMap<(usize, usize), FramePose> = std::collections::HashMap::new();
-    let mut neighbours: std::collections::HashMap<usize, Vec<usize>> = std::collections::HashMap::new();
+    // Ordered, so that the paths of a pose are always tried in the same order.
+    let mut neighbours: std::collections::HashMap<usize, std::collections::BTreeSet<usize>> =
+        std::collections::HashMap::new();
     for p in poses.iter().filter(|p| p.metric.is_some()) {
         let (a, b) = p.frames;
         let inverse = p.rotation.inverse();
@@ -356,8 +358,8 @@ pub fn chained_scales(poses: &[FramePose], settings: &ChainSettings) -> Vec<Opti
                 metric: p.metric,
             },
         );
-        neighbours.entry(a).or_default().push(b);
-        neighbours.entry(b).or_default().push(a);
+        neighbours.entry(a).or_default().insert(b);
+        neighbours.entry(b).or_default().insert(a);
     }
     let (max_rotation, min_cos) = (
         settings.max_rotation_deg.to_radians(),
@@ -377,10 +379,7 @@ pub fn chained_scales(poses: &[FramePose], settings: &ChainSettings) -> Vec<Opti
             let direction = p.translation / own_length;
             let mut sigmas = Vec::new();
             let mut camera_height = false;
-            let mut through: Vec<usize> = neighbours.get(&a).cloned().unwrap_or_default();
-            through.sort_unstable();
-            through.dedup();
-            for k in through {
+            for &k in neighbours.get(&a).into_iter().flatten() {
                 let (Some(ak), Some(kb)) = (metric.get(&(a, k)), metric.get(&(k, b))) else {
                     continue;
                 };

@@ -38,6 +38,7 @@ pub struct Report {
     pub scaled_pairs: usize,
     /// Over the correct pairs whose scale was borrowed from neighbouring frame pairs.
     pub median_borrowed_scale_error: Option<f64>,
+    /// Correct pairs with a borrowed scale (counted as `scaled_pairs` counts all scaled ones).
     pub borrowed_scale_pairs: usize,
     pub propagated_pairs: usize,
     pub model_calls: Option<f64>,
@@ -135,7 +136,7 @@ pub fn evaluate(
 ) -> Report {
     let mut oracle = Oracle::new(truth);
     let (mut correct, mut rotation, mut direction, mut scale) = (0, Vec::new(), Vec::new(), Vec::new());
-    let (mut scaled, mut borrowed) = (0, Vec::new());
+    let (mut scaled, mut borrowed_pairs, mut borrowed) = (0, 0, Vec::new());
     let mut stored_keys = BTreeSet::new();
     for p in pairs {
         stored_keys.insert((p.time_a_s.to_bits(), p.time_b_s.to_bits(), p.view_a, p.view_b));
@@ -152,6 +153,7 @@ pub fn evaluate(
         ));
         if let Some(t) = p.translation_m {
             scaled += 1;
+            borrowed_pairs += usize::from(p.scale_borrowed);
             let t = Vector3::from(t);
             let truth_t = true_pair.translation_m;
             if truth_t.norm() > 1e-6 && t.norm() > 0.0 {
@@ -190,7 +192,7 @@ pub fn evaluate(
         median_direction_error_deg: median(direction),
         median_scale_error: median(scale),
         scaled_pairs: scaled,
-        borrowed_scale_pairs: pairs.iter().filter(|p| p.scale_borrowed).count(),
+        borrowed_scale_pairs: borrowed_pairs,
         median_borrowed_scale_error: median(borrowed),
         propagated_pairs: pairs.iter().filter(|p| p.found_by == "propagation").count(),
         model_calls,

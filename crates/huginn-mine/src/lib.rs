@@ -522,14 +522,7 @@ impl Miner {
             };
             let translation = estimate.pose.and_then(|p| p.translation);
             let (translation_m, sigma, source) = match (translation, scale) {
-                (Some(t), Some(s)) => (
-                    Some(t * s.sigma),
-                    Some(s.sigma),
-                    match s.source {
-                        CoreScaleSource::DepthModel => ScaleSource::DepthModel,
-                        CoreScaleSource::CameraHeight => ScaleSource::CameraHeight,
-                    },
-                ),
+                (Some(t), Some(s)) => (Some(t * s.sigma), Some(s.sigma), stored_source(s.source)),
                 _ => (None, None, ScaleSource::None),
             };
             // No baseline at all (a pure rotation) or a metric one under the minimum: the pair
@@ -900,18 +893,20 @@ fn borrow_scales(kept: &mut Vec<Kept>, config: &MineConfig, summary: &mut Summar
             let sigma = baseline_m / t.norm();
             k.translation_m = Some(t * sigma);
             k.sigma = Some(sigma);
-            k.source = match scale.source {
-                CoreScaleSource::DepthModel => ScaleSource::DepthModel,
-                CoreScaleSource::CameraHeight => ScaleSource::CameraHeight,
-            };
+            k.source = stored_source(scale.source);
             k.borrowed = true;
         }
     }
-    let mut n = 0;
-    kept.retain(|_| {
-        n += 1;
-        !drop[n - 1]
-    });
+    let mut dropped = drop.into_iter();
+    kept.retain(|_| !dropped.next().unwrap_or(false));
+}
+
+/// A fitted scale's source as the store names it.
+fn stored_source(source: CoreScaleSource) -> ScaleSource {
+    match source {
+        CoreScaleSource::DepthModel => ScaleSource::DepthModel,
+        CoreScaleSource::CameraHeight => ScaleSource::CameraHeight,
+    }
 }
 
 #[cfg(test)]

@@ -90,8 +90,7 @@ pub fn same_source(a: &str, b: &str) -> bool {
 /// fragment was cut; anything else as it is. A signed URL carries its signature and expiry in
 /// the query, and a URL may carry a password before its `@`, while an error naming the source
 /// reaches logs, the video's `last_error`, the dead letters and other jobs' clients, which
-/// more people read than may fetch the object. What is left still names the object, and
-/// [`same_source`] ignores the query, so no two sources it tells apart look alike here.
+/// more people read than may fetch the object. What is left still names the object.
 pub fn redacted_source(uri: &str) -> String {
     let Some((scheme, rest)) = uri.split_once("://") else {
         return uri.to_owned();
