@@ -7,8 +7,9 @@
 //!   initial views share at least [`TRUE_OVERLAP`] both ways and whose cameras are at least
 //!   the config's minimum translation apart; recall is the share of them that was stored
 //!   (same frames, same initial views).
-//! * Errors are measured on the correct pairs: rotation, translation direction, and the
-//!   metric scale error `| |t| − |t_true| | / |t_true|` where a scale exists.
+//! * Errors are measured on the correct pairs: rotation, translation direction (every pair
+//!   with one, scaled or not, and apart the pairs with no scale), and the metric scale error
+//!   `| |t| − |t_true| | / |t_true|` where a scale exists.
 
 use crate::MineConfig;
 use huginn_core::ViewSpec;
@@ -32,7 +33,11 @@ pub struct Report {
     pub precision: f64,
     pub recall: f64,
     pub median_rotation_error_deg: Option<f64>,
+    /// Over every correct pair with a translation direction, with a scale or without.
     pub median_direction_error_deg: Option<f64>,
+    /// Over the correct pairs with a direction but no scale (stored without metres).
+    pub median_unscaled_direction_error_deg: Option<f64>,
+    pub unscaled_direction_pairs: usize,
     /// Over every correct pair with a scale, fitted or borrowed.
     pub median_scale_error: Option<f64>,
     pub scaled_pairs: usize,
@@ -137,6 +142,7 @@ pub fn evaluate(
     let mut oracle = Oracle::new(truth);
     let (mut correct, mut rotation, mut direction, mut scale) = (0, Vec::new(), Vec::new(), Vec::new());
     let (mut scaled, mut borrowed_pairs, mut borrowed) = (0, 0, Vec::new());
+    let mut unscaled_direction = Vec::new();
     let mut stored_keys = BTreeSet::new();
     for p in pairs {
         stored_keys.insert((p.time_a_s.to_bits(), p.time_b_s.to_bits(), p.view_a, p.view_b));
@@ -151,19 +157,25 @@ pub fn evaluate(
         rotation.push(huginn_core::camera::rotation_angle_deg(
             &(q.to_rotation_matrix() * true_pair.rotation.inverse()),
         ));
+        let truth_t = true_pair.translation_m;
+        if let Some(d) = p.translation_direction
+            && truth_t.norm() > 1e-6
+        {
+            let error = Vector3::from(d)
+                .dot(&truth_t.normalize())
+                .clamp(-1.0, 1.0)
+                .acos()
+                .to_degrees();
+            direction.push(error);
+            if p.translation_m.is_none() {
+                unscaled_direction.push(error);
+            }
+        }
         if let Some(t) = p.translation_m {
             scaled += 1;
             borrowed_pairs += usize::from(p.scale_borrowed);
             let t = Vector3::from(t);
-            let truth_t = true_pair.translation_m;
             if truth_t.norm() > 1e-6 && t.norm() > 0.0 {
-                direction.push(
-                    t.normalize()
-                        .dot(&truth_t.normalize())
-                        .clamp(-1.0, 1.0)
-                        .acos()
-                        .to_degrees(),
-                );
                 let error = (t.norm() - truth_t.norm()).abs() / truth_t.norm();
                 scale.push(error);
                 if p.scale_borrowed {
@@ -190,6 +202,8 @@ pub fn evaluate(
         recall: ratio(found, true_pairs),
         median_rotation_error_deg: median(rotation),
         median_direction_error_deg: median(direction),
+        unscaled_direction_pairs: unscaled_direction.len(),
+        median_unscaled_direction_error_deg: median(unscaled_direction),
         median_scale_error: median(scale),
         scaled_pairs: scaled,
         borrowed_scale_pairs: borrowed_pairs,

@@ -699,6 +699,9 @@ impl Miner {
                     mu: k.estimate.confidence,
                     rotation: Quaternion::from_rotation(&pose.rotation),
                     translation_m: k.translation_m.map(Into::into),
+                    // Kept pairs all have a baseline (pure rotations are dropped), so even a
+                    // pair with no scale keeps its direction.
+                    translation_direction: pose.translation.and_then(|t| t.try_normalize(0.0)).map(Into::into),
                     sigma: k.sigma,
                     scale_source: k.source,
                     scale_borrowed: k.borrowed,
@@ -838,6 +841,13 @@ fn frame_pair(frame_a: u32, frame_b: u32, list: &[&Kept]) -> FramePairRow {
         frame_b,
         rotation: Quaternion::from_rotation(&pose.rotation),
         translation_m: pose.metric.map(|(t, _, _)| t.into()),
+        // With metres, the metric mean's own direction (the mean of the directions can differ
+        // from it where the view pairs' scales do); without, the mean of the directions.
+        translation_direction: match pose.metric {
+            Some((t, _, _)) => t.try_normalize(0.0),
+            None => pose.direction,
+        }
+        .map(Into::into),
         sigma: pose.metric.map(|(_, s, _)| s),
         scale_source: pose.metric.map_or(ScaleSource::None, |(_, _, source)| source),
         // All of a frame pair's view pairs borrow its scale, or none.

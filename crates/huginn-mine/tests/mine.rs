@@ -39,6 +39,18 @@ fn mine(dir: &Path, config: &MineConfig, depth: Option<Box<dyn DepthModel>>) -> 
     let last = last.expect("progress was reported");
     assert_eq!(last.frames_decoded, mined.frames.len());
     assert_eq!(last.pairs_kept, mined.pairs.len());
+    // What a run gives the store passes the store's checks (a direction beside metres is
+    // theirs, every pose a unit quaternion, …).
+    let results = huginn_store::VideoResults {
+        parameter_set_id: 1,
+        frames: mined.frames.clone(),
+        pairs: mined.pairs.clone(),
+        frame_pairs: mined.frame_pairs.clone(),
+        summary: serde_json::json!({}),
+    };
+    results
+        .validate()
+        .unwrap_or_else(|e| panic!("{}: {}", e.row, e.problem));
     mined
 }
 
@@ -96,7 +108,7 @@ impl DepthModel for TruthDepth {
 #[test]
 fn mining_synthetic_scenes_meets_the_goals() {
     let mut rows = Vec::new();
-    let (mut rescued, mut borrowed_scales) = (0, 0);
+    let (mut rescued, mut borrowed_scales, mut direction_only) = (0, 0, 0);
     for kind in [SceneKind::Street, SceneKind::Room, SceneKind::Loop] {
         let dir = tempfile::tempdir().unwrap();
         let truth = synth(dir.path(), kind, 3, 7.0);
@@ -120,6 +132,23 @@ fn mining_synthetic_scenes_meets_the_goals() {
             assert!(borrowed <= 0.2, "{}: borrowed scale error {borrowed:.3}", kind.name());
         }
         borrowed_scales += mined.summary.borrowed_scales;
+        if let Some(unscaled) = r.median_unscaled_direction_error_deg {
+            eprintln!(
+                "{}: {} pairs keep only a direction, median error {unscaled:.2}°",
+                kind.name(),
+                r.unscaled_direction_pairs
+            );
+            // The loop's far frame pairs that nothing scales (37 of its 80 pairs) keep
+            // directions within the goal too: 2.2°. (The room's one is a 105° outlier.)
+            if r.unscaled_direction_pairs >= 10 {
+                assert!(
+                    unscaled <= 3.0,
+                    "{}: unscaled direction error {unscaled:.2}°",
+                    kind.name()
+                );
+            }
+        }
+        direction_only += r.unscaled_direction_pairs;
         rows.push(r);
         rescued += mined.summary.rescued;
         // Every stored pair is complete and its scale source is explicit.
@@ -133,6 +162,9 @@ fn mining_synthetic_scenes_meets_the_goals() {
             mined.summary.unscaled,
             mined.pairs.iter().filter(|p| p.translation_m.is_none()).count()
         );
+        // Every kept pair has a baseline (pure rotations are dropped), so every one keeps its
+        // direction, with metres or without; the store checks the two agree.
+        assert!(mined.pairs.iter().all(|p| p.translation_direction.is_some()));
         assert_eq!(
             mined.summary.borrowed_scales,
             mined.pairs.iter().filter(|p| p.scale_borrowed).count()
@@ -175,6 +207,8 @@ fn mining_synthetic_scenes_meets_the_goals() {
     assert!(rescued >= 1, "no near miss was rescued by refinement");
     // The street's and the loop's far frame pairs see no floor from both frames.
     assert!(borrowed_scales >= 10, "{borrowed_scales} pairs borrowed a scale");
+    // The pairs still without metres keep their direction (the loop's, mostly).
+    assert!(direction_only >= 10, "{direction_only} pairs kept only a direction");
     assert!(rotation <= 0.5, "rotation {rotation:.2}°");
     assert!(direction <= 3.0, "direction {direction:.2}°");
 }
@@ -413,19 +447,19 @@ fn tunnel_rotations_compose_and_translations_run_along_the_tunnel() {
     }
     cycle_errors.sort_by(f64::total_cmp);
     let median = cycle_errors[cycle_errors.len() / 2];
-    // Along the tunnel: the view pairs' translations in the first panorama's frame.
+    // Along the tunnel: the view pairs' translation directions in the first panorama's
+    // frame, scaled or not (every kept pair keeps its direction).
     let mut along = Vec::new();
     for p in &mined.pairs {
         let spec = huginn_core::ViewSpec::square(p.a.yaw_deg, p.a.pitch_deg, p.fov_deg, p.size_px);
-        if let Some(t) = p.translation_m {
-            let in_pano = spec.pano_from_camera() * Vector3::from(t);
-            along.push(in_pano.z.abs() / in_pano.norm());
-        }
+        let d = p.translation_direction.expect("every kept pair has a baseline");
+        let in_pano = spec.pano_from_camera() * Vector3::from(d);
+        along.push(in_pano.z.abs() / in_pano.norm());
     }
     let mut directions: Vec<f64> = mined
         .frame_pairs
         .iter()
-        .filter_map(|f| f.translation_m.map(Vector3::from))
+        .filter_map(|f| f.translation_direction.map(Vector3::from))
         .map(|t| t.z.abs() / t.norm())
         .collect();
     directions.extend(along);

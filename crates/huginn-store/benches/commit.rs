@@ -59,6 +59,7 @@ fn results(parameter_set_id: i64) -> VideoResults {
                     z: 0.0,
                 },
                 translation_m: Some([0.1 * angle, -0.02, 1.0 + angle]),
+                translation_direction: unit_direction([0.1 * angle, -0.02, 1.0 + angle]),
                 sigma: Some(1.3),
                 scale_source: ScaleSource::CameraHeight,
                 scale_borrowed: k % 5 == 0,
@@ -85,7 +86,7 @@ const BARE_TABLE: &str = "CREATE TABLE bare_pairs (
     yaw_a_deg float8, pitch_a_deg float8, yaw_b_deg float8, pitch_b_deg float8, initial_yaw_a_deg float8,
     initial_pitch_a_deg float8, initial_yaw_b_deg float8, initial_pitch_b_deg float8, fov_deg float8, size_px int,
     mu float8, qw float8, qx float8, qy float8, qz float8, rotation_deg float8, tx_m float8, ty_m float8, tz_m float8,
-    translation_norm_m float8, sigma float8, scale_source text, scale_borrowed boolean, found_by text, refined boolean, model_name text,
+    translation_norm_m float8, dir_x float8, dir_y float8, dir_z float8, sigma float8, scale_source text, scale_borrowed boolean, found_by text, refined boolean, model_name text,
     model_version text, parameter_set_id bigint, lease_epoch bigint)";
 
 fn median(mut v: Vec<f64>) -> f64 {

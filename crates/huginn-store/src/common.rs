@@ -173,7 +173,7 @@ macro_rules! dialect_neutral_queries {
                         time_a_s, time_b_s, yaw_a_deg, pitch_a_deg, yaw_b_deg, pitch_b_deg, fov_deg,
                         CAST(size_px AS BIGINT), mu, qw, qx, qy, qz, tx_m, ty_m, tz_m, scale_source, found_by,
                         CAST(CASE WHEN refined THEN 1 ELSE 0 END AS BIGINT),
-                        CAST(CASE WHEN scale_borrowed THEN 1 ELSE 0 END AS BIGINT)
+                        CAST(CASE WHEN scale_borrowed THEN 1 ELSE 0 END AS BIGINT), dir_x, dir_y, dir_z
                  FROM pairs WHERE video_id = $1 ORDER BY frame_a, frame_b, view_a, view_b",
             )
             .bind(video_id)
@@ -183,6 +183,11 @@ macro_rules! dialect_neutral_queries {
                 .map(|r| {
                     let f = |i: usize| r.try_get::<f64, _>(i);
                     let t: [Option<f64>; 3] = [r.try_get(17)?, r.try_get(18)?, r.try_get(19)?];
+                    let d: [Option<f64>; 3] = [r.try_get(24)?, r.try_get(25)?, r.try_get(26)?];
+                    let all = |v: [Option<f64>; 3]| match v {
+                        [Some(x), Some(y), Some(z)] => Some([x, y, z]),
+                        _ => None,
+                    };
                     Ok(StoredPair {
                         frame_a: r.try_get::<i64, _>(0)? as u32,
                         frame_b: r.try_get::<i64, _>(1)? as u32,
@@ -196,10 +201,8 @@ macro_rules! dialect_neutral_queries {
                         size_px: r.try_get::<i64, _>(11)? as u32,
                         mu: f(12)?,
                         rotation: Quaternion { w: f(13)?, x: f(14)?, y: f(15)?, z: f(16)? },
-                        translation_m: match t {
-                            [Some(x), Some(y), Some(z)] => Some([x, y, z]),
-                            _ => None,
-                        },
+                        translation_m: all(t),
+                        translation_direction: all(d),
                         scale_source: r.try_get(20)?,
                         found_by: r.try_get(21)?,
                         refined: r.try_get::<i64, _>(22)? != 0,

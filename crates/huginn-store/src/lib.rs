@@ -219,6 +219,9 @@ pub struct StoredPair {
     pub mu: f64,
     pub rotation: Quaternion,
     pub translation_m: Option<[f64; 3]>,
+    /// Unit direction of the translation ([`PairRow::translation_direction`]); for rows stored
+    /// before the column existed, the metric translation's direction, or `None` without one.
+    pub translation_direction: Option<[f64; 3]>,
     pub scale_source: String,
     /// The scale came from neighbouring frame pairs ([`PairRow::scale_borrowed`]).
     pub scale_borrowed: bool,
@@ -243,6 +246,7 @@ impl From<&PairRow> for StoredPair {
             mu: row.mu,
             rotation: row.rotation,
             translation_m: row.translation_m,
+            translation_direction: row.translation_direction,
             scale_source: row.scale_source.as_str().into(),
             scale_borrowed: row.scale_borrowed,
             found_by: row.found_by.as_str().into(),

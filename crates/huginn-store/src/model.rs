@@ -145,6 +145,10 @@ pub struct PairRow {
     pub rotation: Quaternion,
     /// Metres; `None` exactly when `scale_source` is `None`.
     pub translation_m: Option<[f64; 3]>,
+    /// Unit direction of the translation, in the same frame as `translation_m`. A pair with no
+    /// scale keeps it, so its baseline's direction is not lost with its length; with a scale it
+    /// is the metric translation's own direction. `None` only where a model gave no direction.
+    pub translation_direction: Option<[f64; 3]>,
     pub sigma: Option<f64>,
     pub scale_source: ScaleSource,
     /// The scale was not fitted to this frame pair's own views but borrowed from the metric
@@ -171,6 +175,8 @@ pub struct FramePairRow {
     pub frame_b: u32,
     pub rotation: Quaternion,
     pub translation_m: Option<[f64; 3]>,
+    /// As [`PairRow::translation_direction`].
+    pub translation_direction: Option<[f64; 3]>,
     pub sigma: Option<f64>,
     pub scale_source: ScaleSource,
     /// As [`PairRow::scale_borrowed`].
@@ -189,8 +195,15 @@ pub struct VideoResults {
     pub summary: serde_json::Value,
 }
 
-/// How far a quaternion's norm may be from 1.
+/// How far a quaternion's or a direction's norm may be from 1, and a direction from its
+/// metric translation's.
 pub const UNIT_TOLERANCE: f64 = 1e-6;
+
+/// The unit direction of a translation, `None` for a zero or non-finite one.
+pub fn unit_direction(t: [f64; 3]) -> Option<[f64; 3]> {
+    let norm = (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt();
+    (norm > 0.0 && norm.is_finite()).then(|| t.map(|x| x / norm))
+}
 
 /// A row that must not be stored, and why.
 #[derive(Debug, Clone, PartialEq)]
@@ -214,7 +227,7 @@ fn check_finite(row: &str, fields: &[(&str, f64)]) -> Result<(), RowProblem> {
 fn check_pose(
     row: &str,
     q: &Quaternion,
-    t: &Option<[f64; 3]>,
+    (t, direction): (&Option<[f64; 3]>, &Option<[f64; 3]>),
     sigma: Option<f64>,
     (source, borrowed): (ScaleSource, bool),
 ) -> Result<(), RowProblem> {
@@ -241,6 +254,28 @@ fn check_pose(
     }
     if borrowed && t.is_none() {
         return Err(bad("scale borrowed but no translation".into()));
+    }
+    if let Some(d) = direction {
+        check_finite(row, &[("dir_x", d[0]), ("dir_y", d[1]), ("dir_z", d[2])])?;
+        let norm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        if (norm - 1.0).abs() >= UNIT_TOLERANCE {
+            return Err(bad(format!(
+                "translation direction has norm {norm} (must be 1 within {UNIT_TOLERANCE})"
+            )));
+        }
+    }
+    // A metric translation has a direction, and it is the direction stored beside it: two
+    // columns that could disagree would leave an analyst to guess which one is the pose.
+    if let Some(own) = t.and_then(unit_direction) {
+        match direction {
+            None => return Err(bad("metric translation but no translation direction".into())),
+            Some(d) if (0..3).any(|k| (d[k] - own[k]).abs() >= UNIT_TOLERANCE) => {
+                return Err(bad(format!(
+                    "translation direction {d:?} is not the direction {own:?} of the metric translation"
+                )));
+            }
+            Some(_) => {}
+        }
     }
     if let Some(s) = sigma
         && !(s.is_finite() && s > 0.0)
@@ -330,7 +365,7 @@ impl VideoResults {
             check_pose(
                 &row,
                 &p.rotation,
-                &p.translation_m,
+                (&p.translation_m, &p.translation_direction),
                 p.sigma,
                 (p.scale_source, p.scale_borrowed),
             )?;
@@ -348,7 +383,7 @@ impl VideoResults {
             check_pose(
                 &row,
                 &fp.rotation,
-                &fp.translation_m,
+                (&fp.translation_m, &fp.translation_direction),
                 fp.sigma,
                 (fp.scale_source, fp.scale_borrowed),
             )?;

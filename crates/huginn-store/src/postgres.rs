@@ -120,7 +120,7 @@ pub(crate) async fn commit(
         &format!("COPY frame_pairs ({FRAME_PAIR_COLUMNS}) FROM STDIN"),
         |buf| {
             for fp in &results.frame_pairs {
-                let t = fp.translation_m;
+                let (t, d) = (fp.translation_m, fp.translation_direction);
                 row(
                     buf,
                     &[
@@ -134,6 +134,9 @@ pub(crate) async fn commit(
                         &t.map(|t| t[0]),
                         &t.map(|t| t[1]),
                         &t.map(|t| t[2]),
+                        &d.map(|d| d[0]),
+                        &d.map(|d| d[1]),
+                        &d.map(|d| d[2]),
                         &fp.sigma,
                         &text(fp.scale_source.as_str()),
                         &fp.scale_borrowed,
@@ -172,17 +175,18 @@ pub(crate) async fn commit(
 
 pub const PAIR_COLUMNS: &str = "video_id, frame_a, frame_b, view_a, view_b, time_a_s, time_b_s, \
     yaw_a_deg, pitch_a_deg, yaw_b_deg, pitch_b_deg, initial_yaw_a_deg, initial_pitch_a_deg, initial_yaw_b_deg, \
-    initial_pitch_b_deg, fov_deg, size_px, mu, qw, qx, qy, qz, rotation_deg, tx_m, ty_m, tz_m, translation_norm_m, sigma, \
-    scale_source, scale_borrowed, found_by, \
+    initial_pitch_b_deg, fov_deg, size_px, mu, qw, qx, qy, qz, rotation_deg, tx_m, ty_m, tz_m, translation_norm_m, \
+    dir_x, dir_y, dir_z, sigma, scale_source, scale_borrowed, found_by, \
     refined, model_name, model_version, parameter_set_id, lease_epoch";
 
-const FRAME_PAIR_COLUMNS: &str = "video_id, frame_a, frame_b, qw, qx, qy, qz, tx_m, ty_m, tz_m, sigma, scale_source, scale_borrowed, view_pairs, lease_epoch";
+pub(crate) const FRAME_PAIR_COLUMNS: &str = "video_id, frame_a, frame_b, qw, qx, qy, qz, tx_m, ty_m, tz_m, dir_x, dir_y, dir_z, \
+    sigma, scale_source, scale_borrowed, view_pairs, lease_epoch";
 
 /// One pair as a COPY text row (public for the benchmark, which copies the same bytes into
 /// a bare table).
 #[doc(hidden)]
 pub fn pair_row(buf: &mut String, video_id: &str, p: &PairRow, parameter_set_id: i64, epoch: i64) {
-    let t = p.translation_m;
+    let (t, d) = (p.translation_m, p.translation_direction);
     row(
         buf,
         &[
@@ -213,6 +217,9 @@ pub fn pair_row(buf: &mut String, video_id: &str, p: &PairRow, parameter_set_id:
             &t.map(|t| t[1]),
             &t.map(|t| t[2]),
             &p.translation_norm_m(),
+            &d.map(|d| d[0]),
+            &d.map(|d| d[1]),
+            &d.map(|d| d[2]),
             &p.sigma,
             &text(p.scale_source.as_str()),
             &p.scale_borrowed,

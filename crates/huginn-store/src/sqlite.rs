@@ -93,13 +93,13 @@ pub(crate) async fn commit(
             .execute(&mut *tx)
             .await?;
     }
-    let placeholders = vec!["?"; 36].join(", ");
+    let placeholders = vec!["?"; crate::postgres::PAIR_COLUMNS.split(',').count()].join(", ");
     let insert_pair = format!(
         "INSERT INTO pairs ({}) VALUES ({placeholders})",
         crate::postgres::PAIR_COLUMNS
     );
     for p in &results.pairs {
-        let t = p.translation_m;
+        let (t, d) = (p.translation_m, p.translation_direction);
         sqlx::query(sqlx::AssertSqlSafe(insert_pair.as_str()))
             .bind(v)
             .bind(p.frame_a)
@@ -128,6 +128,9 @@ pub(crate) async fn commit(
             .bind(t.map(|t| t[1]))
             .bind(t.map(|t| t[2]))
             .bind(p.translation_norm_m())
+            .bind(d.map(|d| d[0]))
+            .bind(d.map(|d| d[1]))
+            .bind(d.map(|d| d[2]))
             .bind(p.sigma)
             .bind(p.scale_source.as_str())
             .bind(p.scale_borrowed)
@@ -143,30 +146,34 @@ pub(crate) async fn commit(
     if fault == Some(Fault::AfterPairs) {
         return Err(StoreError::Interrupted("pairs"));
     }
+    let placeholders = vec!["?"; crate::postgres::FRAME_PAIR_COLUMNS.split(',').count()].join(", ");
+    let insert_frame_pair = format!(
+        "INSERT INTO frame_pairs ({}) VALUES ({placeholders})",
+        crate::postgres::FRAME_PAIR_COLUMNS
+    );
     for fp in &results.frame_pairs {
-        let t = fp.translation_m;
-        sqlx::query(
-            "INSERT INTO frame_pairs (video_id, frame_a, frame_b, qw, qx, qy, qz, tx_m, ty_m, tz_m, sigma, scale_source,
-                                      scale_borrowed, view_pairs, lease_epoch)
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-        )
-        .bind(v)
-        .bind(fp.frame_a)
-        .bind(fp.frame_b)
-        .bind(fp.rotation.w)
-        .bind(fp.rotation.x)
-        .bind(fp.rotation.y)
-        .bind(fp.rotation.z)
-        .bind(t.map(|t| t[0]))
-        .bind(t.map(|t| t[1]))
-        .bind(t.map(|t| t[2]))
-        .bind(fp.sigma)
-        .bind(fp.scale_source.as_str())
-        .bind(fp.scale_borrowed)
-        .bind(fp.view_pairs)
-        .bind(lease.epoch)
-        .execute(&mut *tx)
-        .await?;
+        let (t, d) = (fp.translation_m, fp.translation_direction);
+        sqlx::query(sqlx::AssertSqlSafe(insert_frame_pair.as_str()))
+            .bind(v)
+            .bind(fp.frame_a)
+            .bind(fp.frame_b)
+            .bind(fp.rotation.w)
+            .bind(fp.rotation.x)
+            .bind(fp.rotation.y)
+            .bind(fp.rotation.z)
+            .bind(t.map(|t| t[0]))
+            .bind(t.map(|t| t[1]))
+            .bind(t.map(|t| t[2]))
+            .bind(d.map(|d| d[0]))
+            .bind(d.map(|d| d[1]))
+            .bind(d.map(|d| d[2]))
+            .bind(fp.sigma)
+            .bind(fp.scale_source.as_str())
+            .bind(fp.scale_borrowed)
+            .bind(fp.view_pairs)
+            .bind(lease.epoch)
+            .execute(&mut *tx)
+            .await?;
     }
     sqlx::query(
         "UPDATE videos SET committed_epoch = ?2, state = 'done', frame_count = ?3, pair_count = ?4, summary = ?5,

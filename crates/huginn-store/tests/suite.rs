@@ -8,6 +8,7 @@ use std::sync::atomic::{AtomicU32, Ordering};
 /// A fresh, migrated store that cleans up after itself.
 struct TestStore {
     store: Store,
+    url: String,
     cleanup: Option<(String, String)>,
     _dir: Option<tempfile::TempDir>,
 }
@@ -18,6 +19,13 @@ fn postgres_server() -> String {
 
 impl TestStore {
     async fn postgres() -> Self {
+        let t = Self::postgres_unmigrated().await;
+        t.store.migrate().await.unwrap();
+        t
+    }
+
+    /// A fresh Postgres database with no schema yet.
+    async fn postgres_unmigrated() -> Self {
         static N: AtomicU32 = AtomicU32::new(0);
         let name = format!(
             "huginn_test_{}_{}",
@@ -35,22 +43,28 @@ impl TestStore {
             .await
             .unwrap();
         pool.close().await;
-        let store = Store::connect(&format!("{}/{name}", postgres_server())).await.unwrap();
-        store.migrate().await.unwrap();
+        let url = format!("{}/{name}", postgres_server());
         Self {
-            store,
+            store: Store::connect(&url).await.unwrap(),
+            url,
             cleanup: Some((admin, name)),
             _dir: None,
         }
     }
 
     async fn sqlite() -> Self {
+        let t = Self::sqlite_unmigrated().await;
+        t.store.migrate().await.unwrap();
+        t
+    }
+
+    /// A fresh SQLite file with no schema yet.
+    async fn sqlite_unmigrated() -> Self {
         let dir = tempfile::tempdir().unwrap();
         let url = format!("sqlite:{}", dir.path().join("huginn.db").display());
-        let store = Store::connect(&url).await.unwrap();
-        store.migrate().await.unwrap();
         Self {
-            store,
+            store: Store::connect(&url).await.unwrap(),
+            url,
             cleanup: None,
             _dir: Some(dir),
         }
@@ -153,6 +167,7 @@ fn results(store_params: i64, frames: u32, tag: &str) -> VideoResults {
                 mu: 5.5,
                 rotation,
                 translation_m: Some([0.0, 0.0, 0.5 + a as f64 * 0.1]),
+                translation_direction: Some([0.0, 0.0, 1.0]),
                 sigma: Some(1.7),
                 scale_source: ScaleSource::CameraHeight,
                 scale_borrowed: a % 4 == 1,
@@ -171,6 +186,8 @@ fn results(store_params: i64, frames: u32, tag: &str) -> VideoResults {
             frame_b: a + 1,
             rotation: Quaternion::IDENTITY,
             translation_m: None,
+            // No scale, but a direction: the baseline's length is what is unknown.
+            translation_direction: Some([0.6, 0.0, 0.8]),
             sigma: None,
             scale_source: ScaleSource::None,
             scale_borrowed: false,
@@ -239,7 +256,12 @@ async fn stored_pairs_read_back_as_written(t: &TestStore) {
     let s = &t.store;
     job_with_videos(s, 1).await;
     let lease = s.lease("v0", "worker-a").await.unwrap();
-    let written = results(params(s).await, 5, "run-1");
+    let mut written = results(params(s).await, 5, "run-1");
+    // A pair no scale reached keeps the direction of its baseline.
+    let unscaled = &mut written.pairs[2];
+    (unscaled.translation_m, unscaled.sigma) = (None, None);
+    (unscaled.scale_source, unscaled.scale_borrowed) = (ScaleSource::None, false);
+    unscaled.translation_direction = Some([0.0, -0.6, 0.8]);
     s.commit(&lease, &written).await.unwrap();
     let mut expected: Vec<StoredPair> = written.pairs.iter().map(StoredPair::from).collect();
     expected.sort_by_key(|p| (p.frame_a, p.frame_b, p.view_a, p.view_b));
@@ -251,9 +273,14 @@ async fn stored_pairs_read_back_as_written(t: &TestStore) {
             (e.frame_a, e.frame_b, e.view_a, e.view_b, &e.scale_source, &e.found_by)
         );
         assert!((r.rotation.w - e.rotation.w).abs() < 1e-12 && (r.mu - e.mu).abs() < 1e-12);
-        assert_eq!(r.translation_m.is_some(), e.translation_m.is_some());
+        assert_eq!(r.translation_m, e.translation_m);
+        assert_eq!(r.translation_direction, e.translation_direction);
         assert_eq!((r.refined, r.scale_borrowed), (e.refined, e.scale_borrowed));
     }
+    assert!(
+        read.iter()
+            .any(|p| p.translation_m.is_none() && p.translation_direction.is_some())
+    );
     assert!(read.iter().any(|p| p.scale_borrowed) && read.iter().any(|p| !p.scale_borrowed));
     assert_eq!(s.summary("v0").await.unwrap(), Some(written.summary.clone()));
     assert_eq!(s.frame_times("v0").await.unwrap().len(), 5);
@@ -401,6 +428,30 @@ async fn bad_rows_are_refused_with_clear_errors(t: &TestStore) {
         "{e}"
     );
 
+    // A direction is a unit vector, and beside metres it is theirs.
+    let mut long = good.clone();
+    long.frame_pairs[1].translation_direction = Some([0.0, 0.0, 1.5]);
+    let e = s.commit(&lease, &long).await.unwrap_err().to_string();
+    assert!(
+        e.contains("frame pair (1, 2)") && e.contains("translation direction has norm 1.5"),
+        "{e}"
+    );
+    let mut astray = good.clone();
+    astray.pairs[0].translation_direction = Some([1.0, 0.0, 0.0]);
+    let e = s.commit(&lease, &astray).await.unwrap_err().to_string();
+    assert!(
+        e.contains("frames (0, 1) views (0, 0)") && e.contains("is not the direction [0.0, 0.0, 1.0]"),
+        "{e}"
+    );
+    let mut lost = good.clone();
+    lost.pairs[3].translation_direction = None;
+    let e = s.commit(&lease, &lost).await.unwrap_err().to_string();
+    assert!(e.contains("metric translation but no translation direction"), "{e}");
+    let mut nan_direction = good.clone();
+    nan_direction.pairs[0].translation_direction = Some([f64::NAN, 0.0, 1.0]);
+    let e = s.commit(&lease, &nan_direction).await.unwrap_err().to_string();
+    assert!(e.contains("dir_x is NaN"), "{e}");
+
     let mut orphan = good.clone();
     orphan.parameter_set_id = 9_999;
     let e = s.commit(&lease, &orphan).await.unwrap_err().to_string();
@@ -444,6 +495,104 @@ async fn the_schema_refuses_what_validation_would_not_see(t: &TestStore) {
     )
     .await;
     assert!(e.is_err(), "a frame of an unknown video must be refused by the schema");
+    // A translation direction is a unit vector, and a metric translation keeps one.
+    let lease = s.lease("v0", "w").await.unwrap();
+    s.commit(&lease, &results(params(s).await, 3, "x")).await.unwrap();
+    for bad in [
+        "UPDATE pairs SET dir_x = 2 WHERE frame_a = 0",
+        "UPDATE pairs SET dir_x = NULL WHERE frame_a = 0",
+        "UPDATE pairs SET dir_x = NULL, dir_y = NULL, dir_z = NULL WHERE frame_a = 0",
+        "UPDATE frame_pairs SET dir_z = 0.9 WHERE frame_a = 0",
+        "UPDATE frame_pairs SET tx_m = 0, ty_m = 0, tz_m = 3, sigma = 1, scale_source = 'truth', dir_x = NULL, \
+         dir_y = NULL, dir_z = NULL WHERE frame_a = 0",
+    ] {
+        assert!(raw_execute(s, bad).await.is_err(), "the schema must refuse {bad}");
+    }
+    // An unscaled row may have a direction and no metres.
+    let fine = "UPDATE pairs SET tx_m = NULL, ty_m = NULL, tz_m = NULL, translation_norm_m = NULL, sigma = NULL, \
+                scale_source = 'none', scale_borrowed = false WHERE frame_a = 0";
+    raw_execute(s, fine).await.unwrap();
+}
+
+/// Rows stored before the translation-direction columns existed get their direction from
+/// their metric translation when the schema moves on (Postgres's 0005, SQLite's 0003), and
+/// what had none stays without.
+async fn rows_stored_before_the_direction_columns_get_theirs(t: &TestStore) {
+    let s = &t.store;
+    let (folder, before) = match s.backend_name() {
+        "postgres" => ("postgres", 5),
+        _ => ("sqlite", 3),
+    };
+    // The migrations up to the one before, applied from copies of the same files (so their
+    // checksums are those `Store::migrate` knows).
+    let earlier = tempfile::tempdir().unwrap();
+    let source = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../migrations")
+        .join(folder);
+    for entry in std::fs::read_dir(&source).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap().to_str().unwrap().to_owned();
+        let version: i64 = name.split('_').next().unwrap().parse().unwrap();
+        if version < before {
+            std::fs::copy(&path, earlier.path().join(&name)).unwrap();
+        }
+    }
+    let migrator = sqlx::migrate::Migrator::new(earlier.path()).await.unwrap();
+    let truth = if folder == "postgres" { "true" } else { "1" };
+    let old_rows = [
+        "INSERT INTO frames (video_id, frame_index, time_s, width, height) VALUES ('v0', 0, 0, 64, 32), ('v0', 1, 1, 64, 32)".to_owned(),
+        format!(
+            "INSERT INTO pairs (video_id, frame_a, frame_b, view_a, view_b, time_a_s, time_b_s, yaw_a_deg, pitch_a_deg,
+                 yaw_b_deg, pitch_b_deg, initial_yaw_a_deg, initial_pitch_a_deg, initial_yaw_b_deg, initial_pitch_b_deg,
+                 fov_deg, size_px, mu, qw, qx, qy, qz, rotation_deg, tx_m, ty_m, tz_m, translation_norm_m, sigma,
+                 scale_source, found_by, refined, model_name, model_version, parameter_set_id, lease_epoch)
+             VALUES ('v0', 0, 1, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 90, 512, 30, 1, 0, 0, 0, 0,
+                     0.3, 0, 0.4, 0.5, 1.2, 'camera_height', 'window', {truth}, 'huginn-sift', 'old', 1, 1),
+                    ('v0', 0, 1, 1, 1, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 90, 512, 30, 1, 0, 0, 0, 0,
+                     NULL, NULL, NULL, NULL, NULL, 'none', 'window', {truth}, 'huginn-sift', 'old', 1, 1)"
+        ),
+        "INSERT INTO frame_pairs (video_id, frame_a, frame_b, qw, qx, qy, qz, tx_m, ty_m, tz_m, sigma, scale_source,
+             view_pairs, lease_epoch) VALUES ('v0', 0, 1, 1, 0, 0, 0, 0, 3, 4, 1.2, 'camera_height', 2, 1)".to_owned(),
+    ];
+    macro_rules! up_to_before {
+        ($pool:ty) => {{
+            let pool = <$pool>::connect(&t.url).await.unwrap();
+            migrator.run(&pool).await.unwrap();
+            job_with_videos(s, 1).await;
+            for sql in &old_rows {
+                sqlx::query(sqlx::AssertSqlSafe(sql.as_str()))
+                    .execute(&pool)
+                    .await
+                    .unwrap();
+            }
+            s.migrate().await.unwrap();
+            let row: (Option<f64>, Option<f64>, Option<f64>) =
+                sqlx::query_as("SELECT dir_x, dir_y, dir_z FROM frame_pairs")
+                    .fetch_one(&pool)
+                    .await
+                    .unwrap();
+            pool.close().await;
+            row
+        }};
+    }
+    let frame_pair = match folder {
+        "postgres" => up_to_before!(sqlx::PgPool),
+        _ => up_to_before!(sqlx::SqlitePool),
+    };
+    let pairs = s.stored_pairs("v0").await.unwrap();
+    assert_eq!(pairs.len(), 2);
+    let d = pairs[0].translation_direction.expect("a metric pair's direction");
+    assert!(
+        (d[0] - 0.6).abs() < 1e-12 && d[1] == 0.0 && (d[2] - 0.8).abs() < 1e-12,
+        "{d:?}"
+    );
+    assert_eq!((pairs[1].translation_m, pairs[1].translation_direction), (None, None));
+    // SQLite has no sqrt to take a frame pair's norm with: its old frame pairs keep none.
+    let expected = match folder {
+        "postgres" => (Some(0.0), Some(0.6), Some(0.8)),
+        _ => (None, None, None),
+    };
+    assert_eq!(frame_pair, expected);
 }
 
 async fn raw_execute(s: &Store, sql: &'static str) -> Result<(), String> {
@@ -682,6 +831,26 @@ both_backends!(
     attempts_record_how_each_lease_ended,
     the_analyst_views_answer_in_the_papers_terms,
 );
+
+/// Cases that start from an empty database and migrate it themselves.
+mod unmigrated {
+    macro_rules! from_scratch {
+        ($($backend:ident, $constructor:ident: $case:ident),* $(,)?) => {
+            $(
+                #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+                async fn $backend() {
+                    let store = super::TestStore::$constructor().await;
+                    super::$case(&store).await;
+                    store.finish().await;
+                }
+            )*
+        };
+    }
+    from_scratch!(
+        postgres, postgres_unmigrated: rows_stored_before_the_direction_columns_get_theirs,
+        sqlite, sqlite_unmigrated: rows_stored_before_the_direction_columns_get_theirs,
+    );
+}
 
 /// The cases only Postgres runs (SQLite has no cluster).
 mod postgres_only {

@@ -483,6 +483,7 @@ pub fn format_report(r: &huginn_mine::eval::Report) -> String {
          recall                    {:.3}  ({} of {} true window pairs)\n\
          rotation error (median)   {}\n\
          direction error (median)  {}\n\
+         … of pairs with no scale  {}  ({} pairs keep only a direction)\n\
          metric scale error (med.) {}  ({} pairs with a scale)\n\
          borrowed scale error      {}  ({} pairs borrowed a scale)\n\
          found by propagation      {}\n\
@@ -495,6 +496,8 @@ pub fn format_report(r: &huginn_mine::eval::Report) -> String {
         r.true_pairs,
         opt(r.median_rotation_error_deg, "°", 1.0),
         opt(r.median_direction_error_deg, "°", 1.0),
+        opt(r.median_unscaled_direction_error_deg, "°", 1.0),
+        r.unscaled_direction_pairs,
         opt(r.median_scale_error, "%", 100.0),
         r.scaled_pairs,
         opt(r.median_borrowed_scale_error, "%", 100.0),
