@@ -163,8 +163,7 @@ pub struct PairRow {
 impl PairRow {
     /// Length of the metric translation, if there is one.
     pub fn translation_norm_m(&self) -> Option<f64> {
-        self.translation_m
-            .map(|t| (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt())
+        self.translation_m.map(length)
     }
 }
 
@@ -199,9 +198,14 @@ pub struct VideoResults {
 /// metric translation's.
 pub const UNIT_TOLERANCE: f64 = 1e-6;
 
+/// The Euclidean length of a translation or a direction.
+fn length(v: [f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+}
+
 /// The unit direction of a translation, `None` for a zero or non-finite one.
 pub fn unit_direction(t: [f64; 3]) -> Option<[f64; 3]> {
-    let norm = (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt();
+    let norm = length(t);
     (norm > 0.0 && norm.is_finite()).then(|| t.map(|x| x / norm))
 }
 
@@ -257,7 +261,7 @@ fn check_pose(
     }
     if let Some(d) = direction {
         check_finite(row, &[("dir_x", d[0]), ("dir_y", d[1]), ("dir_z", d[2])])?;
-        let norm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let norm = length(*d);
         if (norm - 1.0).abs() >= UNIT_TOLERANCE {
             return Err(bad(format!(
                 "translation direction has norm {norm} (must be 1 within {UNIT_TOLERANCE})"

@@ -66,6 +66,13 @@ pub(crate) async fn add_videos(pool: &SqlitePool, job_id: i64, videos: &[NewVide
     Ok(added)
 }
 
+/// `INSERT INTO table (columns) VALUES (?, …)`, one placeholder a column: the column lists
+/// are Postgres's COPY lists, so both backends write the same columns in the same order.
+fn insert_statement(table: &str, columns: &str) -> String {
+    let placeholders = vec!["?"; columns.split(',').count()].join(", ");
+    format!("INSERT INTO {table} ({columns}) VALUES ({placeholders})")
+}
+
 pub(crate) async fn commit(
     pool: &SqlitePool,
     lease: &Lease,
@@ -93,11 +100,7 @@ pub(crate) async fn commit(
             .execute(&mut *tx)
             .await?;
     }
-    let placeholders = vec!["?"; crate::postgres::PAIR_COLUMNS.split(',').count()].join(", ");
-    let insert_pair = format!(
-        "INSERT INTO pairs ({}) VALUES ({placeholders})",
-        crate::postgres::PAIR_COLUMNS
-    );
+    let insert_pair = insert_statement("pairs", crate::postgres::PAIR_COLUMNS);
     for p in &results.pairs {
         let (t, d) = (p.translation_m, p.translation_direction);
         sqlx::query(sqlx::AssertSqlSafe(insert_pair.as_str()))
@@ -146,11 +149,7 @@ pub(crate) async fn commit(
     if fault == Some(Fault::AfterPairs) {
         return Err(StoreError::Interrupted("pairs"));
     }
-    let placeholders = vec!["?"; crate::postgres::FRAME_PAIR_COLUMNS.split(',').count()].join(", ");
-    let insert_frame_pair = format!(
-        "INSERT INTO frame_pairs ({}) VALUES ({placeholders})",
-        crate::postgres::FRAME_PAIR_COLUMNS
-    );
+    let insert_frame_pair = insert_statement("frame_pairs", crate::postgres::FRAME_PAIR_COLUMNS);
     for fp in &results.frame_pairs {
         let (t, d) = (fp.translation_m, fp.translation_direction);
         sqlx::query(sqlx::AssertSqlSafe(insert_frame_pair.as_str()))
