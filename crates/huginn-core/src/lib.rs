@@ -6,6 +6,7 @@
 //!
 //! * [`camera`]: the frames Huginn works in (panorama, view camera, world) and the rotations
 //!   between them, view specifications and their pinhole intrinsics.
+//! * [`consensus`]: which of a frame pair's view pairs agree on its panorama rotation.
 //! * [`equirect`]: the mapping between directions and equirectangular pixel coordinates.
 //! * [`lease`]: the lease policy: ready-queue order, retry backoff, dead letters, video states.
 //! * [`projection`]: cutting perspective views out of an equirectangular panorama.
@@ -15,6 +16,7 @@
 //! * [`scale`]: metric scale for an up-to-scale pose (weighted median, camera-height prior).
 
 pub mod camera;
+pub mod consensus;
 pub mod equirect;
 pub mod lease;
 pub mod projection;

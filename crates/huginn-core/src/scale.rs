@@ -18,8 +18,10 @@
 //! is its scale.
 
 use crate::camera::Intrinsics;
+use crate::consensus::angle_between;
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
+use std::collections::{BTreeSet, HashMap};
 
 /// One depth measurement of a pair model in its first view.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -294,13 +296,18 @@ pub struct FramePose {
     pub metric: Option<ScaleSource>,
 }
 
-/// How far a composed pose may disagree with a frame pair's own before it lends no scale.
+/// How far a composed pose may disagree with a frame pair's own before it lends no scale,
+/// and how many metric poses a composition may chain.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct ChainSettings {
     /// Between the composed rotation and the pair's own, degrees.
     pub max_rotation_deg: f64,
     /// Between the composed baseline and the pair's own translation direction, degrees.
     pub max_direction_deg: f64,
+    /// Most metric poses one composition chains: 2 borrows only through a frame both ends
+    /// share, 3 or more through paths of frames between them.
+    pub max_chained_poses: usize,
 }
 
 impl Default for ChainSettings {
@@ -308,17 +315,14 @@ impl Default for ChainSettings {
         Self {
             max_rotation_deg: 3.0,
             max_direction_deg: 10.0,
+            max_chained_poses: 4,
         }
     }
 }
 
-/// The angle of `a⁻¹·b`, from its quaternion by `atan2`: `Rotation3::angle_to` takes an
-/// arccosine of the trace, which rounding can push past 1 (a NaN, which agrees with nothing)
-/// for rotations that are equal.
-fn angle_between(a: &Rotation3<f64>, b: &Rotation3<f64>) -> f64 {
-    let q = nalgebra::UnitQuaternion::from_rotation_matrix(&(a.inverse() * b));
-    2.0 * q.imag().norm().atan2(q.w.abs())
-}
+/// The most paths of one length tried for one frame pair: a dense frame graph has many, and
+/// the first ones (in frame order) already settle a median.
+const MAX_PATHS_PER_LENGTH: usize = 256;
 
 /// A scale a frame pair borrowed from the frame graph.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -328,39 +332,133 @@ pub struct ChainedScale {
     /// Where the borrowed poses' scale came from: the camera-height prior if any of them used
     /// it (the weaker of the two), else the depth model.
     pub source: ScaleSource,
-    /// How many frames the agreeing compositions went through; `sigma` is their median.
+    /// How many compositions agreed; `sigma` is their median.
     pub paths: usize,
+    /// How many metric poses each of them chained (2: through one shared frame).
+    pub chained_poses: usize,
 }
 
-/// For every pose without a metric translation, the scale that the metric poses of two frame
-/// pairs through a shared frame k give it: `a → k → b` composes to `R = R_kb·R_ak`,
-/// `t = R_kb·t_ak + t_kb` (each side used forwards or inverted), and where `R` is within
-/// `max_rotation_deg` of the pair's own rotation and `t` within `max_direction_deg` of its
-/// translation, `σ = t·t̂ / |t_own|`. Metric poses, and poses no agreeing path reaches, get
-/// `None`. Only measured scales are borrowed, never borrowed ones, so a borrowed scale's error
-/// is that of two measured baselines, not of a chain of them.
-pub fn chained_scales(poses: &[FramePose], settings: &ChainSettings) -> Vec<Option<ChainedScale>> {
-    // Metric poses by frame pair, each readable in both directions.
-    let mut metric: std::collections::HashMap<(usize, usize), FramePose> = std::collections::HashMap::new();
-    // Ordered, so that the paths of a pose are always tried in the same order.
-    let mut neighbours: std::collections::HashMap<usize, std::collections::BTreeSet<usize>> =
-        std::collections::HashMap::new();
-    for p in poses.iter().filter(|p| p.metric.is_some()) {
-        let (a, b) = p.frames;
-        let inverse = p.rotation.inverse();
-        metric.insert((a, b), *p);
-        metric.insert(
-            (b, a),
-            FramePose {
-                frames: (b, a),
-                rotation: inverse,
-                translation: -(inverse * p.translation),
-                metric: p.metric,
-            },
-        );
-        neighbours.entry(a).or_default().insert(b);
-        neighbours.entry(b).or_default().insert(a);
+/// The metric frame graph: every metric pose readable in both directions, and each frame's
+/// neighbours in order, so that paths are always tried in the same order.
+struct MetricGraph {
+    poses: HashMap<(usize, usize), FramePose>,
+    neighbours: HashMap<usize, BTreeSet<usize>>,
+}
+
+impl MetricGraph {
+    fn new(poses: &[FramePose]) -> Self {
+        let mut graph = Self {
+            poses: HashMap::new(),
+            neighbours: HashMap::new(),
+        };
+        for p in poses.iter().filter(|p| p.metric.is_some()) {
+            let (a, b) = p.frames;
+            let inverse = p.rotation.inverse();
+            graph.poses.insert((a, b), *p);
+            graph.poses.insert(
+                (b, a),
+                FramePose {
+                    frames: (b, a),
+                    rotation: inverse,
+                    translation: -(inverse * p.translation),
+                    metric: p.metric,
+                },
+            );
+            graph.neighbours.entry(a).or_default().insert(b);
+            graph.neighbours.entry(b).or_default().insert(a);
+        }
+        graph
     }
+
+    fn neighbours(&self, frame: usize) -> impl Iterator<Item = usize> + '_ {
+        self.neighbours.get(&frame).into_iter().flatten().copied()
+    }
+
+    /// Hops from every frame within `limit` hops of `to`.
+    fn hops_to(&self, to: usize, limit: usize) -> HashMap<usize, usize> {
+        let mut hops = HashMap::from([(to, 0)]);
+        let mut frontier = vec![to];
+        for depth in 1..=limit {
+            let mut next = Vec::new();
+            for frame in frontier {
+                for n in self.neighbours(frame) {
+                    if let std::collections::hash_map::Entry::Vacant(e) = hops.entry(n) {
+                        e.insert(depth);
+                        next.push(n);
+                    }
+                }
+            }
+            frontier = next;
+        }
+        hops
+    }
+
+    /// Every path `from → … → to` of exactly `length` metric poses through distinct frames
+    /// (at most `MAX_PATHS_PER_LENGTH`), in frame order, as the frames it visits.
+    fn paths(&self, from: usize, to: usize, length: usize, hops_to: &HashMap<usize, usize>) -> Vec<Vec<usize>> {
+        let mut found = Vec::new();
+        let mut path = vec![from];
+        self.extend(&mut path, to, length, hops_to, &mut found);
+        found
+    }
+
+    fn extend(
+        &self,
+        path: &mut Vec<usize>,
+        to: usize,
+        length: usize,
+        hops_to: &HashMap<usize, usize>,
+        found: &mut Vec<Vec<usize>>,
+    ) {
+        let last = *path.last().expect("a path starts at its first frame");
+        let left = length + 1 - path.len();
+        if left == 0 {
+            if last == to {
+                found.push(path.clone());
+            }
+            return;
+        }
+        for n in self.neighbours(last) {
+            if found.len() >= MAX_PATHS_PER_LENGTH {
+                return;
+            }
+            // Only frames that can still reach `to` in the hops left, and `to` only at the end.
+            let reachable = hops_to.get(&n).is_some_and(|&h| h < left);
+            if reachable && !path.contains(&n) && (n != to || left == 1) {
+                path.push(n);
+                self.extend(path, to, length, hops_to, found);
+                path.pop();
+            }
+        }
+    }
+
+    /// The pose `path[0] → path[last]` composed along the path: each step `x_k = R·x_j + t`
+    /// turns the composition so far `(R, t)` into `(R_jk·R, R_jk·t + t_jk)`. With whether any
+    /// step's scale came from the camera-height prior.
+    fn compose(&self, path: &[usize]) -> (Rotation3<f64>, Vector3<f64>, bool) {
+        let (mut rotation, mut translation, mut camera_height) = (Rotation3::identity(), Vector3::zeros(), false);
+        for step in path.windows(2) {
+            let pose = &self.poses[&(step[0], step[1])];
+            rotation = pose.rotation * rotation;
+            translation = pose.rotation * translation + pose.translation;
+            camera_height |= pose.metric == Some(ScaleSource::CameraHeight);
+        }
+        (rotation, translation, camera_height)
+    }
+}
+
+/// For every pose without a metric translation, the scale that compositions of metric poses
+/// give it. Through a shared frame k, `a → k → b` composes to `R = R_kb·R_ak`,
+/// `t = R_kb·t_ak + t_kb` (each side used forwards or inverted); where `R` is within
+/// `max_rotation_deg` of the pair's own rotation and `t` within `max_direction_deg` of its
+/// translation, `σ = t·t̂ / |t_own|`, and the pose's scale is the median over the agreeing
+/// compositions. Where none agrees through one frame, paths through more frames are tried, up
+/// to `max_chained_poses` poses, and the shortest length with an agreeing composition gives
+/// the scale: a composition's error is that of the baselines it chains, so fewer are better.
+/// Metric poses, and poses no agreeing path reaches, get `None`. Only measured scales are
+/// borrowed, never borrowed ones, so a borrowed scale's error is that of measured baselines.
+pub fn chained_scales(poses: &[FramePose], settings: &ChainSettings) -> Vec<Option<ChainedScale>> {
+    let graph = MetricGraph::new(poses);
     let (max_rotation, min_cos) = (
         settings.max_rotation_deg.to_radians(),
         settings.max_direction_deg.to_radians().cos(),
@@ -377,32 +475,32 @@ pub fn chained_scales(poses: &[FramePose], settings: &ChainSettings) -> Vec<Opti
                 return None;
             }
             let direction = p.translation / own_length;
-            let mut sigmas = Vec::new();
-            let mut camera_height = false;
-            for &k in neighbours.get(&a).into_iter().flatten() {
-                let (Some(ak), Some(kb)) = (metric.get(&(a, k)), metric.get(&(k, b))) else {
-                    continue;
-                };
-                let rotation = kb.rotation * ak.rotation;
-                let translation = kb.rotation * ak.translation + kb.translation;
-                let length = translation.norm();
-                let agrees = angle_between(&rotation, &p.rotation) <= max_rotation
-                    && length > 0.0
-                    && translation.dot(&direction) >= min_cos * length;
-                if agrees {
-                    sigmas.push((translation.dot(&direction) / own_length, 1.0));
-                    camera_height |= [ak.metric, kb.metric].contains(&Some(ScaleSource::CameraHeight));
+            let hops_to_b = graph.hops_to(b, settings.max_chained_poses);
+            (2..=settings.max_chained_poses).find_map(|length| {
+                let mut sigmas = Vec::new();
+                let mut camera_height = false;
+                for path in graph.paths(a, b, length, &hops_to_b) {
+                    let (rotation, translation, height) = graph.compose(&path);
+                    let norm = translation.norm();
+                    let agrees = angle_between(&rotation, &p.rotation) <= max_rotation
+                        && norm > 0.0
+                        && translation.dot(&direction) >= min_cos * norm;
+                    if agrees {
+                        sigmas.push((translation.dot(&direction) / own_length, 1.0));
+                        camera_height |= height;
+                    }
                 }
-            }
-            let sigma = weighted_median(&sigmas)?;
-            Some(ChainedScale {
-                sigma,
-                source: if camera_height {
-                    ScaleSource::CameraHeight
-                } else {
-                    ScaleSource::DepthModel
-                },
-                paths: sigmas.len(),
+                let sigma = weighted_median(&sigmas)?;
+                Some(ChainedScale {
+                    sigma,
+                    source: if camera_height {
+                        ScaleSource::CameraHeight
+                    } else {
+                        ScaleSource::DepthModel
+                    },
+                    paths: sigmas.len(),
+                    chained_poses: length,
+                })
             })
         })
         .collect()
@@ -580,8 +678,74 @@ mod tests {
             let c = chained[last].unwrap();
             prop_assert!((c.sigma - unit).abs() <= 1e-6 * unit, "{:?} against {}", c, unit);
             prop_assert_eq!(c.paths, n - 2);
+            prop_assert_eq!(c.chained_poses, 2);
             prop_assert_eq!(c.source, ScaleSource::CameraHeight);
         }
+
+        /// Along a chain of frames where only consecutive frames have metric poses, the two
+        /// ends' pair borrows its baseline once compositions may chain the whole chain, and
+        /// not before.
+        #[test]
+        fn a_long_chain_lends_the_baseline_of_its_ends(
+            centres in prop::collection::vec((-20.0f64..20.0, -0.3f64..0.3, -20.0f64..20.0), 3..7),
+            yaws in prop::collection::vec(-3.1f64..3.1, 7),
+            unit in 0.05f64..20.0,
+        ) {
+            let centres: Vec<Vector3<f64>> = centres.iter().map(|&(x, y, z)| Vector3::new(x, y, z)).collect();
+            let n = centres.len();
+            prop_assume!((centres[0] - centres[n - 1]).norm() > 0.5);
+            let mut poses: Vec<FramePose> = (1..n).map(|b| frame_pose(&centres, &yaws, (b - 1, b))).collect();
+            let mut ends = frame_pose(&centres, &yaws, (0, n - 1));
+            ends.translation /= unit;
+            ends.metric = None;
+            poses.push(ends);
+            let settings = |max_chained_poses| ChainSettings { max_chained_poses, ..Default::default() };
+            prop_assert_eq!(chained_scales(&poses, &settings(n - 2))[n - 1], None);
+            let chained = chained_scales(&poses, &settings(n));
+            prop_assert!(chained[..n - 1].iter().all(Option::is_none));
+            let c = chained[n - 1].unwrap();
+            prop_assert!((c.sigma - unit).abs() <= 1e-6 * unit, "{:?} against {}", c, unit);
+            prop_assert_eq!((c.paths, c.chained_poses), (1, n - 1));
+        }
+    }
+
+    /// The shortest agreeing compositions decide: where a shared frame lends a scale, longer
+    /// paths are not asked, and where the shared frame's composition disagrees, a longer path
+    /// that agrees lends it.
+    #[test]
+    fn the_shortest_agreeing_paths_lend_the_scale() {
+        let centres = [
+            Vector3::zeros(),
+            Vector3::new(1.0, 0.0, 1.0),
+            Vector3::new(2.0, 0.0, 2.5),
+            Vector3::new(3.0, 0.0, 4.0),
+        ];
+        let yaws = [0.0, 0.2, 0.4, 0.6];
+        let pose = |pair| frame_pose(&centres, &yaws, pair);
+        let mut unscaled = pose((0, 3));
+        unscaled.metric = None;
+        let settings = ChainSettings {
+            max_chained_poses: 3,
+            ..Default::default()
+        };
+        let all = [pose((0, 1)), pose((1, 2)), pose((2, 3)), pose((1, 3)), unscaled];
+        let through_one = chained_scales(&all, &settings)[4].unwrap();
+        assert_eq!((through_one.paths, through_one.chained_poses), (1, 2));
+        assert!((through_one.sigma - 1.0).abs() < 1e-9);
+        // Frame 1's composition 5° off: the path through frames 1 and 2 still agrees.
+        let mut turned = pose((1, 3));
+        turned.rotation = Rotation3::from_euler_angles(0.0, 5f64.to_radians(), 0.0) * turned.rotation;
+        let mut all = all;
+        all[3] = turned;
+        let through_two = chained_scales(&all, &settings)[4].unwrap();
+        assert_eq!((through_two.paths, through_two.chained_poses), (1, 3));
+        assert!((through_two.sigma - 1.0).abs() < 1e-9);
+        // Through one shared frame only, nothing agrees.
+        let one_frame = ChainSettings {
+            max_chained_poses: 2,
+            ..Default::default()
+        };
+        assert_eq!(chained_scales(&all, &one_frame)[4], None);
     }
 
     #[test]

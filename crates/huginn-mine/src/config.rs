@@ -112,8 +112,9 @@ impl Default for PrefilterConfig {
     }
 }
 
-/// Frame pairs whose own views give no scale borrow one from two metric frame pairs through a
-/// frame they share, where the composed pose agrees with their own
+/// Frame pairs whose own views give no scale borrow one from metric frame pairs chained
+/// through the frames between them (two through one frame both share, or more, up to
+/// `max_chained_poses`), where the composed pose agrees with their own
 /// (`huginn_core::scale::chained_scales`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -123,7 +124,14 @@ pub struct BorrowScaleConfig {
     pub max_rotation_deg: f64,
     /// Most angle between the composed baseline and the frame pair's translation, degrees.
     pub max_direction_deg: f64,
+    /// Most metric frame pairs one composition chains (2: through one shared frame). The
+    /// shortest compositions that agree lend the scale.
+    pub max_chained_poses: usize,
 }
+
+/// Beyond this many chained poses a borrowed baseline carries the errors of too many fitted
+/// ones, and the paths to try grow with the frame graph's degree to that power.
+const MOST_CHAINED_POSES: usize = 8;
 
 impl Default for BorrowScaleConfig {
     fn default() -> Self {
@@ -132,6 +140,7 @@ impl Default for BorrowScaleConfig {
             enabled: true,
             max_rotation_deg: chain.max_rotation_deg,
             max_direction_deg: chain.max_direction_deg,
+            max_chained_poses: chain.max_chained_poses,
         }
     }
 }
@@ -141,6 +150,7 @@ impl BorrowScaleConfig {
         huginn_core::scale::ChainSettings {
             max_rotation_deg: self.max_rotation_deg,
             max_direction_deg: self.max_direction_deg,
+            max_chained_poses: self.max_chained_poses,
         }
     }
 }
@@ -191,6 +201,11 @@ pub struct MineConfig {
     pub pool_floor_per_frame_pair: bool,
     /// Pairs whose metric translation is shorter are near-duplicates and dropped.
     pub min_translation_m: f64,
+    /// A frame pair's pose is taken over the largest group of its view pairs whose panorama
+    /// rotations agree within this many degrees; a view pair outside it keeps its own pose but
+    /// does not pull the frame pair's (`huginn_core::consensus`). (The camera-height prior's
+    /// floor still pools them all: leaving them out of it measured worse.)
+    pub frame_pose_agreement_deg: f64,
     pub borrow_scale: BorrowScaleConfig,
     pub refine: RefineConfig,
     pub propagation: PropagationConfig,
@@ -218,6 +233,7 @@ impl Default for MineConfig {
             camera_height_m: 1.6,
             pool_floor_per_frame_pair: true,
             min_translation_m: 0.25,
+            frame_pose_agreement_deg: 5.0,
             borrow_scale: BorrowScaleConfig::default(),
             refine: RefineConfig::default(),
             propagation: PropagationConfig::default(),
@@ -325,6 +341,12 @@ impl MineConfig {
         if !(self.min_translation_m >= 0.0 && self.min_translation_m.is_finite()) {
             return bad(format!("min_translation_m {} must be ≥ 0", self.min_translation_m));
         }
+        if !(self.frame_pose_agreement_deg > 0.0 && self.frame_pose_agreement_deg <= 180.0) {
+            return bad(format!(
+                "frame_pose_agreement_deg {} must be in (0, 180]",
+                self.frame_pose_agreement_deg
+            ));
+        }
         let b = &self.borrow_scale;
         if !(b.max_rotation_deg > 0.0 && b.max_rotation_deg <= 180.0) {
             return bad(format!(
@@ -336,6 +358,12 @@ impl MineConfig {
             return bad(format!(
                 "borrow_scale.max_direction_deg {} must be in (0, 90)",
                 b.max_direction_deg
+            ));
+        }
+        if !(2..=MOST_CHAINED_POSES).contains(&b.max_chained_poses) {
+            return bad(format!(
+                "borrow_scale.max_chained_poses {} must be in 2..={MOST_CHAINED_POSES}",
+                b.max_chained_poses
             ));
         }
         if self.working_width < 256 || !self.working_width.is_multiple_of(2) {
@@ -434,6 +462,15 @@ mod tests {
             (
                 "[prefilter]\ncoarse_second_look_below = -1",
                 "prefilter.coarse_second_look_below -1",
+            ),
+            ("frame_pose_agreement_deg = 0", "frame_pose_agreement_deg 0"),
+            (
+                "[borrow_scale]\nmax_chained_poses = 1",
+                "borrow_scale.max_chained_poses 1",
+            ),
+            (
+                "[borrow_scale]\nmax_chained_poses = 9",
+                "borrow_scale.max_chained_poses 9",
             ),
         ] {
             std::fs::write(&path, text).unwrap();

@@ -50,12 +50,85 @@ pub struct Report {
     pub model_calls_per_kept_pair: Option<f64>,
 }
 
-fn median(mut v: Vec<f64>) -> Option<f64> {
+fn median(v: Vec<f64>) -> Option<f64> {
+    quantile(v, 0.5)
+}
+
+/// The value at `q` of the sorted values (index `⌊q·n⌋`, the last for q = 1).
+fn quantile(mut v: Vec<f64>, q: f64) -> Option<f64> {
     if v.is_empty() {
         return None;
     }
     v.sort_by(f64::total_cmp);
-    Some(v[v.len() / 2])
+    Some(v[((q * v.len() as f64) as usize).min(v.len() - 1)])
+}
+
+/// The frame pairs' panorama-to-panorama poses against the truth: what a user who cuts other
+/// views of the same two frames relies on.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FramePoseReport {
+    pub frame_pairs: usize,
+    pub median_rotation_error_deg: Option<f64>,
+    pub p90_rotation_error_deg: Option<f64>,
+    /// Over every frame pair with a translation direction, scaled or not.
+    pub median_direction_error_deg: Option<f64>,
+    pub p90_direction_error_deg: Option<f64>,
+    /// Over the frame pairs with metres, fitted or borrowed.
+    pub median_scale_error: Option<f64>,
+    pub scaled_frame_pairs: usize,
+}
+
+/// [`FramePoseReport`] of `frame_pairs`, whose frame indices are those of `frames`. The truth
+/// of frames a and b: `x_b = R·x_a + t` with `R = W_bᵀ·W_a` and `t = W_bᵀ·(c_a − c_b)`, `W`
+/// each panorama's world-from-panorama rotation and `c` its position.
+pub fn evaluate_frame_poses(
+    truth: &Truth,
+    frames: &[huginn_store::FrameRow],
+    frame_pairs: &[huginn_store::FramePairRow],
+) -> FramePoseReport {
+    let time = |index: u32| frames.iter().find(|f| f.index == index).map(|f| f.time_s);
+    let (mut rotation, mut direction, mut scale) = (Vec::new(), Vec::new(), Vec::new());
+    for fp in frame_pairs {
+        let (Some(ta), Some(tb)) = (time(fp.frame_a), time(fp.frame_b)) else {
+            continue;
+        };
+        let (fa, fb) = (truth.frame_nearest(ta), truth.frame_nearest(tb));
+        let (wa, wb) = (fa.pose().world_from_pano(), fb.pose().world_from_pano());
+        let true_rotation = wb.inverse() * wa;
+        let true_t = wb.inverse() * (Vector3::from(fa.position_m) - Vector3::from(fb.position_m));
+        let q = UnitQuaternion::from_quaternion(NQuaternion::new(
+            fp.rotation.w,
+            fp.rotation.x,
+            fp.rotation.y,
+            fp.rotation.z,
+        ));
+        rotation.push(huginn_core::camera::rotation_angle_deg(
+            &(q.to_rotation_matrix() * true_rotation.inverse()),
+        ));
+        if true_t.norm() > 1e-6 {
+            if let Some(d) = fp.translation_direction {
+                direction.push(
+                    Vector3::from(d)
+                        .dot(&true_t.normalize())
+                        .clamp(-1.0, 1.0)
+                        .acos()
+                        .to_degrees(),
+                );
+            }
+            if let Some(t) = fp.translation_m {
+                scale.push((Vector3::from(t).norm() - true_t.norm()).abs() / true_t.norm());
+            }
+        }
+    }
+    FramePoseReport {
+        frame_pairs: rotation.len(),
+        median_rotation_error_deg: median(rotation.clone()),
+        p90_rotation_error_deg: quantile(rotation, 0.9),
+        median_direction_error_deg: median(direction.clone()),
+        p90_direction_error_deg: quantile(direction, 0.9),
+        scaled_frame_pairs: scale.len(),
+        median_scale_error: median(scale),
+    }
 }
 
 /// The true overlap of view `a` at time `ta` and view `b` at `tb`, the smaller of the two ways,

@@ -78,6 +78,10 @@ pub struct Summary {
     pub mean_mu_gain_from_refinement: f64,
     /// Frame pairs with at least one kept view pair (edges of the frame graph).
     pub frame_pairs_kept: usize,
+    /// Kept view pairs whose panorama rotation disagrees with their frame pair's largest
+    /// agreeing group (`frame_pose_agreement_deg`): stored with their own pose, left out of
+    /// the frame pair's.
+    pub disagreeing_view_pairs: usize,
 }
 
 /// One line for people: what the run spent and what it kept.
@@ -88,7 +92,7 @@ impl std::fmt::Display for Summary {
             "{} frames, {} model calls ({} window, {} refinement, {} propagation) and {} coarse estimates, \
              {} pairs kept ({} by propagation, {} near misses rescued by refinement) over {} frame pairs, \
              {} without a metric scale ({} more borrowed one from neighbouring frame pairs), \
-             {} near-duplicates dropped",
+             {} near-duplicates dropped, {} view pairs disagreeing with their frame pair's pose",
             self.frames,
             self.model_calls,
             self.window_calls,
@@ -101,7 +105,8 @@ impl std::fmt::Display for Summary {
             self.frame_pairs_kept,
             self.unscaled,
             self.borrowed_scales,
-            self.near_duplicates
+            self.near_duplicates,
+            self.disagreeing_view_pairs
         )
     }
 }
@@ -718,9 +723,17 @@ impl Miner {
         } else {
             gains.iter().sum::<f64>() / gains.len() as f64
         };
+        let agreement_deg = self.config.frame_pose_agreement_deg;
+        summary.disagreeing_view_pairs = by_frames
+            .values()
+            .map(|list| {
+                let agreeing = agreeing_view_pairs(list.iter().map(|k| (&k.refined, &k.estimate)), agreement_deg);
+                agreeing.iter().filter(|&&a| !a).count()
+            })
+            .sum();
         let frame_pairs = by_frames
             .iter()
-            .map(|(&(t, u), list)| frame_pair(frames[t].index, frames[u].index, list))
+            .map(|(&(t, u), list)| frame_pair(frames[t].index, frames[u].index, list, agreement_deg))
             .collect();
         Mined {
             frames,
@@ -795,16 +808,42 @@ struct PanoPose {
     direction: Option<Vector3<f64>>,
 }
 
-fn pano_pose(list: &[&Kept]) -> PanoPose {
+/// A view pair's rotation between the panoramas: `P_b·R·P_aᵀ`.
+fn pano_rotation(views: &(ViewSpec, ViewSpec), estimate: &PairEstimate) -> Option<Rotation3<f64>> {
+    let pose = estimate.pose?;
+    Some(views.1.pano_from_camera() * pose.rotation * views.0.pano_from_camera().inverse())
+}
+
+/// Which view pairs (refined views and estimate) of one frame pair agree on its panorama
+/// rotation (`huginn_core::consensus::agreeing_rotations`, weighted by μ); a view pair with
+/// no pose agrees with nothing.
+fn agreeing_view_pairs<'a>(
+    view_pairs: impl Iterator<Item = (&'a (ViewSpec, ViewSpec), &'a PairEstimate)>,
+    max_deg: f64,
+) -> Vec<bool> {
+    let rotations: Vec<Option<(Rotation3<f64>, f64)>> = view_pairs
+        .map(|(views, estimate)| pano_rotation(views, estimate).map(|r| (r, estimate.confidence.max(1e-9))))
+        .collect();
+    let posed: Vec<(Rotation3<f64>, f64)> = rotations.iter().flatten().copied().collect();
+    let mut group = huginn_core::consensus::agreeing_rotations(&posed, max_deg).into_iter();
+    rotations
+        .iter()
+        .map(|r| r.is_some() && group.next().unwrap_or(false))
+        .collect()
+}
+
+/// The frame pair's pose over the view pairs of `list` that agree on its rotation.
+fn pano_pose(list: &[&Kept], agreement_deg: f64) -> PanoPose {
+    let agreeing = agreeing_view_pairs(list.iter().map(|k| (&k.refined, &k.estimate)), agreement_deg);
     let mut q_sum = nalgebra::Vector4::zeros();
     let mut reference: Option<UnitQuaternion<f64>> = None;
     let (mut t_sum, mut t_weight, mut sigma_sum) = (Vector3::zeros(), 0.0, 0.0);
     let mut direction_sum = Vector3::zeros();
     let mut source = ScaleSource::None;
-    for k in list {
+    for (k, _) in list.iter().zip(&agreeing).filter(|(_, a)| **a) {
         let pose = k.estimate.pose.expect("kept pairs have a pose");
-        let (pa, pb) = (k.refined.0.pano_from_camera(), k.refined.1.pano_from_camera());
-        let r: Rotation3<f64> = pb * pose.rotation * pa.inverse();
+        let pb = k.refined.1.pano_from_camera();
+        let r = pano_rotation(&k.refined, &k.estimate).expect("kept pairs have a pose");
         let q = UnitQuaternion::from_rotation_matrix(&r);
         let q = match reference {
             Some(first) if first.coords.dot(&q.coords) < 0.0 => UnitQuaternion::new_unchecked(-q.into_inner()),
@@ -834,8 +873,8 @@ fn pano_pose(list: &[&Kept]) -> PanoPose {
     }
 }
 
-fn frame_pair(frame_a: u32, frame_b: u32, list: &[&Kept]) -> FramePairRow {
-    let pose = pano_pose(list);
+fn frame_pair(frame_a: u32, frame_b: u32, list: &[&Kept], agreement_deg: f64) -> FramePairRow {
+    let pose = pano_pose(list, agreement_deg);
     FramePairRow {
         frame_a,
         frame_b,
@@ -868,7 +907,10 @@ fn borrow_scales(kept: &mut Vec<Kept>, config: &MineConfig, summary: &mut Summar
     let mut poses = Vec::new();
     let mut members = Vec::new();
     for (&frames, list) in &by_frames {
-        let pose = pano_pose(&list.iter().map(|&n| &kept[n]).collect::<Vec<_>>());
+        let pose = pano_pose(
+            &list.iter().map(|&n| &kept[n]).collect::<Vec<_>>(),
+            config.frame_pose_agreement_deg,
+        );
         let (translation, metric) = match (pose.metric, pose.direction) {
             (Some((t, _, ScaleSource::DepthModel)), _) => (t, Some(CoreScaleSource::DepthModel)),
             (Some((t, _, ScaleSource::CameraHeight)), _) => (t, Some(CoreScaleSource::CameraHeight)),
