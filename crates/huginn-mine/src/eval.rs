@@ -78,21 +78,13 @@ pub struct FramePoseReport {
     pub scaled_frame_pairs: usize,
 }
 
-/// [`FramePoseReport`] of `frame_pairs`, whose frame indices are those of `frames`. The truth
-/// of frames a and b: `x_b = R·x_a + t` with `R = W_bᵀ·W_a` and `t = W_bᵀ·(c_a − c_b)`, `W`
-/// each panorama's world-from-panorama rotation and `c` its position.
-pub fn evaluate_frame_poses(
-    truth: &Truth,
-    frames: &[huginn_store::FrameRow],
-    frame_pairs: &[huginn_store::FramePairRow],
-) -> FramePoseReport {
-    let time = |index: u32| frames.iter().find(|f| f.index == index).map(|f| f.time_s);
+/// [`FramePoseReport`] of stored frame pairs. The truth of frames a and b: `x_b = R·x_a + t`
+/// with `R = W_bᵀ·W_a` and `t = W_bᵀ·(c_a − c_b)`, `W` each panorama's world-from-panorama
+/// rotation and `c` its position.
+pub fn evaluate_frame_poses(truth: &Truth, frame_pairs: &[huginn_store::StoredFramePair]) -> FramePoseReport {
     let (mut rotation, mut direction, mut scale) = (Vec::new(), Vec::new(), Vec::new());
     for fp in frame_pairs {
-        let (Some(ta), Some(tb)) = (time(fp.frame_a), time(fp.frame_b)) else {
-            continue;
-        };
-        let (fa, fb) = (truth.frame_nearest(ta), truth.frame_nearest(tb));
+        let (fa, fb) = (truth.frame_nearest(fp.time_a_s), truth.frame_nearest(fp.time_b_s));
         let (wa, wb) = (fa.pose().world_from_pano(), fb.pose().world_from_pano());
         let true_rotation = wb.inverse() * wa;
         let true_t = wb.inverse() * (Vector3::from(fa.position_m) - Vector3::from(fb.position_m));

@@ -125,7 +125,12 @@ fn mining_synthetic_scenes_meets_the_goals() {
         // The frame pairs' panorama poses: over the view pairs that agree on the rotation, so
         // that one wrong view pair (tens of degrees off) does not pull them away. Before, a
         // tenth of the room's frame pairs were 13° or more off; now a tenth are ~1° off.
-        let frame_poses = evaluate_frame_poses(&truth, &mined.frames, &mined.frame_pairs);
+        let stored_frame_pairs: Vec<huginn_store::StoredFramePair> = mined
+            .frame_pairs
+            .iter()
+            .map(|row| huginn_store::StoredFramePair::from_row(row, &mined.frames).expect("its frames"))
+            .collect();
+        let frame_poses = evaluate_frame_poses(&truth, &stored_frame_pairs);
         eprintln!("   {frame_poses:?}");
         let p90_rotation = frame_poses.p90_rotation_error_deg.expect("frame pairs");
         let p90_direction = frame_poses

@@ -212,6 +212,44 @@ macro_rules! dialect_neutral_queries {
                 .collect()
         }
 
+        pub(crate) async fn stored_frame_pairs(pool: &$pool, video_id: &str) -> Result<Vec<StoredFramePair>, StoreError> {
+            use sqlx::Row;
+            let rows = sqlx::query(
+                "SELECT CAST(p.frame_a AS BIGINT), CAST(p.frame_b AS BIGINT), a.time_s, b.time_s,
+                        p.qw, p.qx, p.qy, p.qz, p.tx_m, p.ty_m, p.tz_m, p.dir_x, p.dir_y, p.dir_z,
+                        p.scale_source, CAST(CASE WHEN p.scale_borrowed THEN 1 ELSE 0 END AS BIGINT),
+                        CAST(p.view_pairs AS BIGINT)
+                 FROM frame_pairs p
+                 JOIN frames a ON a.video_id = p.video_id AND a.frame_index = p.frame_a
+                 JOIN frames b ON b.video_id = p.video_id AND b.frame_index = p.frame_b
+                 WHERE p.video_id = $1 ORDER BY p.frame_a, p.frame_b",
+            )
+            .bind(video_id)
+            .fetch_all(pool)
+            .await?;
+            rows.iter()
+                .map(|r| {
+                    let f = |i: usize| r.try_get::<f64, _>(i);
+                    let all = |v: [Option<f64>; 3]| match v {
+                        [Some(x), Some(y), Some(z)] => Some([x, y, z]),
+                        _ => None,
+                    };
+                    Ok(StoredFramePair {
+                        frame_a: r.try_get::<i64, _>(0)? as u32,
+                        frame_b: r.try_get::<i64, _>(1)? as u32,
+                        time_a_s: f(2)?,
+                        time_b_s: f(3)?,
+                        rotation: Quaternion { w: f(4)?, x: f(5)?, y: f(6)?, z: f(7)? },
+                        translation_m: all([r.try_get(8)?, r.try_get(9)?, r.try_get(10)?]),
+                        translation_direction: all([r.try_get(11)?, r.try_get(12)?, r.try_get(13)?]),
+                        scale_source: r.try_get(14)?,
+                        scale_borrowed: r.try_get::<i64, _>(15)? != 0,
+                        view_pairs: r.try_get::<i64, _>(16)? as u32,
+                    })
+                })
+                .collect()
+        }
+
         pub(crate) async fn frame_times(pool: &$pool, video_id: &str) -> Result<Vec<f64>, StoreError> {
             let rows: Vec<(f64,)> = sqlx::query_as("SELECT time_s FROM frames WHERE video_id = $1 ORDER BY frame_index")
                 .bind(video_id)

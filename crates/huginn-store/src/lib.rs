@@ -229,6 +229,43 @@ pub struct StoredPair {
     pub refined: bool,
 }
 
+/// A frame pair's panorama-to-panorama pose as stored, with its frames' times.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredFramePair {
+    pub frame_a: u32,
+    pub frame_b: u32,
+    pub time_a_s: f64,
+    pub time_b_s: f64,
+    pub rotation: Quaternion,
+    pub translation_m: Option<[f64; 3]>,
+    /// As [`FramePairRow::translation_direction`]; `None` for SQLite rows stored before the
+    /// column existed (see migrations/README.md).
+    pub translation_direction: Option<[f64; 3]>,
+    pub scale_source: String,
+    pub scale_borrowed: bool,
+    pub view_pairs: u32,
+}
+
+impl StoredFramePair {
+    /// What storing `row` gives back, its frames' times read from `frames`; `None` when
+    /// `frames` lacks one of them (the store refuses such a row).
+    pub fn from_row(row: &FramePairRow, frames: &[FrameRow]) -> Option<Self> {
+        let time = |index: u32| frames.iter().find(|f| f.index == index).map(|f| f.time_s);
+        Some(StoredFramePair {
+            frame_a: row.frame_a,
+            frame_b: row.frame_b,
+            time_a_s: time(row.frame_a)?,
+            time_b_s: time(row.frame_b)?,
+            rotation: row.rotation,
+            translation_m: row.translation_m,
+            translation_direction: row.translation_direction,
+            scale_source: row.scale_source.as_str().into(),
+            scale_borrowed: row.scale_borrowed,
+            view_pairs: row.view_pairs,
+        })
+    }
+}
+
 impl From<&PairRow> for StoredPair {
     /// What storing `row` gives back.
     fn from(row: &PairRow) -> Self {
@@ -442,6 +479,11 @@ impl Store {
     }
 
     /// The times of a video's stored frames, in frame order.
+    /// A video's frame pairs, in frame order; empty for an unknown video.
+    pub async fn stored_frame_pairs(&self, video_id: &str) -> Result<Vec<StoredFramePair>, StoreError> {
+        dispatch!(self, pool => backend::stored_frame_pairs(pool, video_id).await)
+    }
+
     pub async fn frame_times(&self, video_id: &str) -> Result<Vec<f64>, StoreError> {
         dispatch!(self, pool => backend::frame_times(pool, video_id).await)
     }

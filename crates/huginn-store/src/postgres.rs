@@ -2,7 +2,7 @@
 //! transaction: the fastest bulk path Postgres has, and still all-or-nothing.
 
 use crate::model::*;
-use crate::{CommitReceipt, Fault, Lease, ResultCounts, StoreError, StoredPair, VideoRecord};
+use crate::{CommitReceipt, Fault, Lease, ResultCounts, StoreError, StoredFramePair, StoredPair, VideoRecord};
 use sqlx::PgPool;
 use std::fmt::Write;
 

@@ -3,7 +3,7 @@
 
 use crate::model::*;
 use crate::postgres::metadata_text;
-use crate::{CommitReceipt, Fault, Lease, ResultCounts, StoreError, StoredPair, VideoRecord};
+use crate::{CommitReceipt, Fault, Lease, ResultCounts, StoreError, StoredFramePair, StoredPair, VideoRecord};
 use sqlx::SqlitePool;
 
 crate::common::dialect_neutral_queries!(SqlitePool, sqlx::SqliteConnection);

@@ -262,7 +262,20 @@ async fn stored_pairs_read_back_as_written(t: &TestStore) {
     (unscaled.translation_m, unscaled.sigma) = (None, None);
     (unscaled.scale_source, unscaled.scale_borrowed) = (ScaleSource::None, false);
     unscaled.translation_direction = Some([0.0, -0.6, 0.8]);
+    // A frame pair with metres, borrowed, beside the unscaled ones.
+    let metric = &mut written.frame_pairs[1];
+    (metric.translation_m, metric.translation_direction) = (Some([0.0, 0.3, 0.4]), Some([0.0, 0.6, 0.8]));
+    (metric.sigma, metric.scale_source, metric.scale_borrowed) = (Some(2.0), ScaleSource::CameraHeight, true);
     s.commit(&lease, &written).await.unwrap();
+    let frame_pairs = s.stored_frame_pairs("v0").await.unwrap();
+    let expected: Vec<StoredFramePair> = written
+        .frame_pairs
+        .iter()
+        .map(|row| StoredFramePair::from_row(row, &written.frames).unwrap())
+        .collect();
+    assert_eq!(frame_pairs, expected);
+    assert_eq!((frame_pairs[1].time_a_s, frame_pairs[1].time_b_s), (1.0, 2.0));
+    assert!(s.stored_frame_pairs("nope").await.unwrap().is_empty());
     let mut expected: Vec<StoredPair> = written.pairs.iter().map(StoredPair::from).collect();
     expected.sort_by_key(|p| (p.frame_a, p.frame_b, p.view_a, p.view_b));
     let read = s.stored_pairs("v0").await.unwrap();

@@ -357,21 +357,31 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-pub fn evaluate(args: &EvalArgs) -> anyhow::Result<huginn_mine::eval::Report> {
+/// What `huginn eval` reports: the view pairs' figures, and the frame pairs' poses beside
+/// them (one JSON object, the frame pairs' under `frame_poses`).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Evaluation {
+    #[serde(flatten)]
+    pub view_pairs: huginn_mine::eval::Report,
+    pub frame_poses: huginn_mine::eval::FramePoseReport,
+}
+
+pub fn evaluate(args: &EvalArgs) -> anyhow::Result<Evaluation> {
     let truth = huginn_synth::Truth::load(&args.truth)?;
     let id = args
         .video
         .clone()
         .unwrap_or_else(|| video_id(Path::new(&truth.video.file)));
-    let (pairs, summary, times, parameters) = block_on(async {
+    let (pairs, frame_pairs, summary, times, parameters) = block_on(async {
         let store = Store::connect(&args.db)
             .await
             .with_context(|| format!("opening {}", args.db))?;
         let pairs = store.stored_pairs(&id).await?;
+        let frame_pairs = store.stored_frame_pairs(&id).await?;
         let summary = store.summary(&id).await?;
         let times = store.frame_times(&id).await?;
         let parameters = store.mined_parameters(&id).await?;
-        anyhow::Ok((pairs, summary, times, parameters))
+        anyhow::Ok((pairs, frame_pairs, summary, times, parameters))
     })??;
     if times.is_empty() {
         bail!("{}: video {id} has no mined frames (run huginn mine first)", args.db);
@@ -393,7 +403,10 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<huginn_mine::eval::Report> {
         }
     }
     let calls = summary.as_ref().and_then(|s| s["model_calls"].as_f64());
-    Ok(huginn_mine::eval::evaluate(&truth, &config, &times, &pairs, calls))
+    Ok(Evaluation {
+        view_pairs: huginn_mine::eval::evaluate(&truth, &config, &times, &pairs, calls),
+        frame_poses: huginn_mine::eval::evaluate_frame_poses(&truth, &frame_pairs),
+    })
 }
 
 /// How this run's parameter set ([`MineConfig::run_parameters`]) differs from the
@@ -472,12 +485,26 @@ fn differences(stored: &serde_json::Value, given: &serde_json::Value, now: &str)
         .collect()
 }
 
-pub fn format_report(r: &huginn_mine::eval::Report) -> String {
+pub fn format_report(evaluation: &Evaluation) -> String {
+    let (r, f) = (&evaluation.view_pairs, &evaluation.frame_poses);
     let opt = |v: Option<f64>, unit: &str, scale: f64| {
         v.map(|v| format!("{:.2}{unit}", v * scale))
             .unwrap_or_else(|| "–".into())
     };
-    format!(
+    let frame_poses = format!(
+        "frame pairs               {}\n\
+         … rotation error          {} median, {} at the 90th percentile\n\
+         … direction error         {} median, {} at the 90th percentile\n\
+         … metric scale error      {} median  ({} frame pairs with a scale)\n",
+        f.frame_pairs,
+        opt(f.median_rotation_error_deg, "°", 1.0),
+        opt(f.p90_rotation_error_deg, "°", 1.0),
+        opt(f.median_direction_error_deg, "°", 1.0),
+        opt(f.p90_direction_error_deg, "°", 1.0),
+        opt(f.median_scale_error, "%", 100.0),
+        f.scaled_frame_pairs,
+    );
+    let view_pairs = format!(
         "pairs stored              {}\n\
          precision                 {:.3}  ({} of them truly overlap)\n\
          recall                    {:.3}  ({} of {} true window pairs)\n\
@@ -504,7 +531,8 @@ pub fn format_report(r: &huginn_mine::eval::Report) -> String {
         r.borrowed_scale_pairs,
         r.propagated_pairs,
         opt(r.model_calls_per_kept_pair, "", 1.0),
-    )
+    );
+    view_pairs + &frame_poses
 }
 
 #[cfg(test)]

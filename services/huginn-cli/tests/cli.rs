@@ -334,6 +334,17 @@ fn mine_then_eval_a_synthetic_video() {
     // 25 of 27 at the views mined; counted at the default views, 27 of 35 (0.77).
     assert!(eval["recall"].as_f64().unwrap() >= 0.85, "{eval}");
     assert!(eval["model_calls_per_kept_pair"].as_f64().unwrap() >= 1.0);
+    // The frame pairs' panorama poses, measured beside the view pairs'.
+    let frame_poses = &eval["frame_poses"];
+    assert!(frame_poses["frame_pairs"].as_u64().unwrap() >= 3, "{eval}");
+    assert!(
+        frame_poses["median_rotation_error_deg"].as_f64().unwrap() <= 1.0,
+        "{eval}"
+    );
+    assert!(
+        frame_poses["median_direction_error_deg"].as_f64().unwrap() <= 5.0,
+        "{eval}"
+    );
     // A --config that agrees changes nothing; one that does not is refused, naming how.
     assert_eq!(json(&eval_with(&["--config", config.to_str().unwrap()])), eval);
     let other = dir.path().join("other.toml");
