@@ -165,6 +165,14 @@ macro_rules! dialect_neutral_queries {
             })
         }
 
+        /// A vector stored as three nullable columns: all three, or none.
+        fn all_three(v: [Option<f64>; 3]) -> Option<[f64; 3]> {
+            match v {
+                [Some(x), Some(y), Some(z)] => Some([x, y, z]),
+                _ => None,
+            }
+        }
+
         pub(crate) async fn stored_pairs(pool: &$pool, video_id: &str) -> Result<Vec<StoredPair>, StoreError> {
             use sqlx::Row;
             // Casts make the column types the same on both backends.
@@ -184,10 +192,6 @@ macro_rules! dialect_neutral_queries {
                     let f = |i: usize| r.try_get::<f64, _>(i);
                     let t: [Option<f64>; 3] = [r.try_get(17)?, r.try_get(18)?, r.try_get(19)?];
                     let d: [Option<f64>; 3] = [r.try_get(24)?, r.try_get(25)?, r.try_get(26)?];
-                    let all = |v: [Option<f64>; 3]| match v {
-                        [Some(x), Some(y), Some(z)] => Some([x, y, z]),
-                        _ => None,
-                    };
                     Ok(StoredPair {
                         frame_a: r.try_get::<i64, _>(0)? as u32,
                         frame_b: r.try_get::<i64, _>(1)? as u32,
@@ -201,8 +205,8 @@ macro_rules! dialect_neutral_queries {
                         size_px: r.try_get::<i64, _>(11)? as u32,
                         mu: f(12)?,
                         rotation: Quaternion { w: f(13)?, x: f(14)?, y: f(15)?, z: f(16)? },
-                        translation_m: all(t),
-                        translation_direction: all(d),
+                        translation_m: all_three(t),
+                        translation_direction: all_three(d),
                         scale_source: r.try_get(20)?,
                         found_by: r.try_get(21)?,
                         refined: r.try_get::<i64, _>(22)? != 0,
@@ -230,18 +234,14 @@ macro_rules! dialect_neutral_queries {
             rows.iter()
                 .map(|r| {
                     let f = |i: usize| r.try_get::<f64, _>(i);
-                    let all = |v: [Option<f64>; 3]| match v {
-                        [Some(x), Some(y), Some(z)] => Some([x, y, z]),
-                        _ => None,
-                    };
                     Ok(StoredFramePair {
                         frame_a: r.try_get::<i64, _>(0)? as u32,
                         frame_b: r.try_get::<i64, _>(1)? as u32,
                         time_a_s: f(2)?,
                         time_b_s: f(3)?,
                         rotation: Quaternion { w: f(4)?, x: f(5)?, y: f(6)?, z: f(7)? },
-                        translation_m: all([r.try_get(8)?, r.try_get(9)?, r.try_get(10)?]),
-                        translation_direction: all([r.try_get(11)?, r.try_get(12)?, r.try_get(13)?]),
+                        translation_m: all_three([r.try_get(8)?, r.try_get(9)?, r.try_get(10)?]),
+                        translation_direction: all_three([r.try_get(11)?, r.try_get(12)?, r.try_get(13)?]),
                         scale_source: r.try_get(14)?,
                         scale_borrowed: r.try_get::<i64, _>(15)? != 0,
                         view_pairs: r.try_get::<i64, _>(16)? as u32,
