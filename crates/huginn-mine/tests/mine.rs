@@ -231,8 +231,8 @@ fn mining_synthetic_scenes_meets_the_goals() {
     // Near misses are refined, and some pass: the room scene's rescue them.
     assert!(rescued >= 1, "no near miss was rescued by refinement");
     // The street's and the loop's far frame pairs see no floor from both frames; chains of up
-    // to four fitted frame pairs reach all but 7 of them (29 are left through one shared
-    // frame only, 36 without the frame pairs' agreeing groups).
+    // to four fitted frame pairs reach all but 7 of them (28 are left through one shared
+    // frame only, 35 without the frame pairs' agreeing groups).
     assert!(borrowed_scales >= 40, "{borrowed_scales} pairs borrowed a scale");
     assert!(direction_only <= 15, "{direction_only} pairs kept only a direction");
     assert!(rotation <= 0.5, "rotation {rotation:.2}°");
