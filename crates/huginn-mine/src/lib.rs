@@ -797,9 +797,10 @@ fn pooled_floor_scale<'a>(
 
 /// The panorama-to-panorama pose of a frame pair from its view pairs. A view pair's
 /// `x_b = R·x_a + t` becomes, in the panoramas' frames (`x_p = P·x_camera`),
-/// `x_pu = (P_b·R·P_aᵀ)·x_pt + P_b·t`. Rotations are averaged as μ-weighted quaternions,
-/// metric translations as a μ-weighted mean, and so are the translations' directions (every
-/// view pair has one, in its own unit).
+/// `x_pu = (P_b·R·P_aᵀ)·x_pt + P_b·t`. Over the view pairs that agree on `P_b·R·P_aᵀ`
+/// ([`agreeing_view_pairs`]), rotations are averaged as μ-weighted quaternions, metric
+/// translations as a μ-weighted mean, and so are the translations' directions (every view
+/// pair has one, in its own unit).
 struct PanoPose {
     rotation: Rotation3<f64>,
     /// Metric translation, mean σ and where the scale came from, if any view pair has one.
