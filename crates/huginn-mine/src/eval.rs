@@ -33,6 +33,10 @@ pub struct Report {
     pub precision: f64,
     pub recall: f64,
     pub median_rotation_error_deg: Option<f64>,
+    /// Over the correct pairs marked as disagreeing with their frame pair's pose
+    /// (`agrees_with_frame_pair = false`): how wrong the poses the mark singles out are.
+    pub median_disagreeing_rotation_error_deg: Option<f64>,
+    pub disagreeing_pairs: usize,
     /// Over every correct pair with a translation direction, with a scale or without.
     pub median_direction_error_deg: Option<f64>,
     /// Over the correct pairs with a direction but no scale (stored without metres).
@@ -207,7 +211,7 @@ pub fn evaluate(
     let mut oracle = Oracle::new(truth);
     let (mut correct, mut rotation, mut direction, mut scale) = (0, Vec::new(), Vec::new(), Vec::new());
     let (mut scaled, mut borrowed_pairs, mut borrowed) = (0, 0, Vec::new());
-    let mut unscaled_direction = Vec::new();
+    let (mut unscaled_direction, mut disagreeing) = (Vec::new(), Vec::new());
     let mut stored_keys = BTreeSet::new();
     for p in pairs {
         stored_keys.insert((p.time_a_s.to_bits(), p.time_b_s.to_bits(), p.view_a, p.view_b));
@@ -219,9 +223,12 @@ pub fn evaluate(
         correct += 1;
         let q =
             UnitQuaternion::from_quaternion(NQuaternion::new(p.rotation.w, p.rotation.x, p.rotation.y, p.rotation.z));
-        rotation.push(huginn_core::camera::rotation_angle_deg(
-            &(q.to_rotation_matrix() * true_pair.rotation.inverse()),
-        ));
+        let rotation_error =
+            huginn_core::camera::rotation_angle_deg(&(q.to_rotation_matrix() * true_pair.rotation.inverse()));
+        rotation.push(rotation_error);
+        if p.agrees_with_frame_pair == Some(false) {
+            disagreeing.push(rotation_error);
+        }
         let truth_t = true_pair.translation_m;
         if let Some(d) = p.translation_direction
             && truth_t.norm() > 1e-6
@@ -266,6 +273,8 @@ pub fn evaluate(
         precision: ratio(correct, pairs.len()),
         recall: ratio(found, true_pairs),
         median_rotation_error_deg: median(rotation),
+        disagreeing_pairs: disagreeing.len(),
+        median_disagreeing_rotation_error_deg: median(disagreeing),
         median_direction_error_deg: median(direction),
         unscaled_direction_pairs: unscaled_direction.len(),
         median_unscaled_direction_error_deg: median(unscaled_direction),

@@ -680,9 +680,25 @@ impl Miner {
         for k in &kept {
             by_frames.entry((k.t, k.u)).or_default().push(k);
         }
+        // Whether each kept pair agrees with its frame pair's largest agreeing group, by
+        // frame pair and view combination.
+        let agreement_deg = self.config.frame_pose_agreement_deg;
+        let mut agreement: BTreeMap<(usize, usize, usize, usize), bool> = BTreeMap::new();
+        for list in by_frames.values() {
+            let group = agreeing_view_pairs(list.iter().map(|k| (&k.refined, &k.estimate)), agreement_deg);
+            for (k, a) in list.iter().zip(group) {
+                agreement.insert((k.t, k.u, k.view_a, k.view_b), a);
+            }
+        }
+        let agrees: Vec<bool> = kept
+            .iter()
+            .map(|k| agreement[&(k.t, k.u, k.view_a, k.view_b)])
+            .collect();
+        summary.disagreeing_view_pairs = agrees.iter().filter(|&&a| !a).count();
         let pairs: Vec<PairRow> = kept
             .iter()
-            .map(|k| {
+            .zip(&agrees)
+            .map(|(k, &agrees_with_frame_pair)| {
                 let refined = k.refined != k.initial;
                 if refined {
                     gains.push(k.estimate.confidence - k.initial_mu);
@@ -712,6 +728,7 @@ impl Miner {
                     scale_borrowed: k.borrowed,
                     found_by: k.found_by,
                     refined,
+                    agrees_with_frame_pair,
                     model_name: model_name.clone(),
                     model_version: env!("CARGO_PKG_VERSION").into(),
                 }
@@ -723,14 +740,6 @@ impl Miner {
         } else {
             gains.iter().sum::<f64>() / gains.len() as f64
         };
-        let agreement_deg = self.config.frame_pose_agreement_deg;
-        summary.disagreeing_view_pairs = by_frames
-            .values()
-            .map(|list| {
-                let agreeing = agreeing_view_pairs(list.iter().map(|k| (&k.refined, &k.estimate)), agreement_deg);
-                agreeing.iter().filter(|&&a| !a).count()
-            })
-            .sum();
         let frame_pairs = by_frames
             .iter()
             .map(|(&(t, u), list)| frame_pair(frames[t].index, frames[u].index, list, agreement_deg))

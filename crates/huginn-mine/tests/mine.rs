@@ -108,7 +108,7 @@ impl DepthModel for TruthDepth {
 #[test]
 fn mining_synthetic_scenes_meets_the_goals() {
     let mut rows = Vec::new();
-    let (mut rescued, mut borrowed_scales, mut direction_only) = (0, 0, 0);
+    let (mut rescued, mut borrowed_scales, mut direction_only, mut disagreeing) = (0, 0, 0, 0);
     for kind in [SceneKind::Street, SceneKind::Room, SceneKind::Loop] {
         let dir = tempfile::tempdir().unwrap();
         let truth = synth(dir.path(), kind, 3, 7.0);
@@ -146,6 +146,17 @@ fn mining_synthetic_scenes_meets_the_goals() {
             "{}: frame pairs' p90 direction error {p90_direction:.2}°",
             kind.name()
         );
+        // The view pairs left out of their frame pair's pose are marked, and the mark singles
+        // out wrong poses: the room's 8 are a median 40° off, the loop's 10 a median 13°.
+        assert_eq!(
+            mined.summary.disagreeing_view_pairs,
+            mined.pairs.iter().filter(|p| !p.agrees_with_frame_pair).count()
+        );
+        if r.disagreeing_pairs >= 5 {
+            let off = r.median_disagreeing_rotation_error_deg.unwrap();
+            assert!(off >= 5.0, "{}: disagreeing pairs only {off:.2}° off", kind.name());
+        }
+        disagreeing += r.disagreeing_pairs;
         assert!(r.stored_pairs >= 10, "{}: {r:?}", kind.name());
         // The camera-height prior, one floor per frame pair: within 10% (the goal).
         let scale = r.median_scale_error.expect("some pairs are scaled");
@@ -235,6 +246,10 @@ fn mining_synthetic_scenes_meets_the_goals() {
     // frame only, 35 without the frame pairs' agreeing groups).
     assert!(borrowed_scales >= 40, "{borrowed_scales} pairs borrowed a scale");
     assert!(direction_only <= 15, "{direction_only} pairs kept only a direction");
+    assert!(
+        disagreeing >= 10,
+        "{disagreeing} correct pairs disagree with their frame pair"
+    );
     assert!(rotation <= 0.5, "rotation {rotation:.2}°");
     assert!(direction <= 3.0, "direction {direction:.2}°");
 }

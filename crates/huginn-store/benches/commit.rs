@@ -65,6 +65,7 @@ fn results(parameter_set_id: i64) -> VideoResults {
                 scale_borrowed: k % 5 == 0,
                 found_by: FoundBy::Window,
                 refined: k % 2 == 0,
+                agrees_with_frame_pair: k % 7 != 0,
                 model_name: "huginn-sift".into(),
                 model_version: "0.1.0".into(),
             });
@@ -86,7 +87,7 @@ const BARE_TABLE: &str = "CREATE TABLE bare_pairs (
     yaw_a_deg float8, pitch_a_deg float8, yaw_b_deg float8, pitch_b_deg float8, initial_yaw_a_deg float8,
     initial_pitch_a_deg float8, initial_yaw_b_deg float8, initial_pitch_b_deg float8, fov_deg float8, size_px int,
     mu float8, qw float8, qx float8, qy float8, qz float8, rotation_deg float8, tx_m float8, ty_m float8, tz_m float8,
-    translation_norm_m float8, dir_x float8, dir_y float8, dir_z float8, sigma float8, scale_source text, scale_borrowed boolean, found_by text, refined boolean, model_name text,
+    translation_norm_m float8, dir_x float8, dir_y float8, dir_z float8, sigma float8, scale_source text, scale_borrowed boolean, found_by text, refined boolean, agrees_with_frame_pair boolean, model_name text,
     model_version text, parameter_set_id bigint, lease_epoch bigint)";
 
 fn median(mut v: Vec<f64>) -> f64 {

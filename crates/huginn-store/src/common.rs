@@ -181,7 +181,8 @@ macro_rules! dialect_neutral_queries {
                         time_a_s, time_b_s, yaw_a_deg, pitch_a_deg, yaw_b_deg, pitch_b_deg, fov_deg,
                         CAST(size_px AS BIGINT), mu, qw, qx, qy, qz, tx_m, ty_m, tz_m, scale_source, found_by,
                         CAST(CASE WHEN refined THEN 1 ELSE 0 END AS BIGINT),
-                        CAST(CASE WHEN scale_borrowed THEN 1 ELSE 0 END AS BIGINT), dir_x, dir_y, dir_z
+                        CAST(CASE WHEN scale_borrowed THEN 1 ELSE 0 END AS BIGINT), dir_x, dir_y, dir_z,
+                        CAST(CASE WHEN agrees_with_frame_pair THEN 1 WHEN NOT agrees_with_frame_pair THEN 0 END AS BIGINT)
                  FROM pairs WHERE video_id = $1 ORDER BY frame_a, frame_b, view_a, view_b",
             )
             .bind(video_id)
@@ -211,6 +212,7 @@ macro_rules! dialect_neutral_queries {
                         found_by: r.try_get(21)?,
                         refined: r.try_get::<i64, _>(22)? != 0,
                         scale_borrowed: r.try_get::<i64, _>(23)? != 0,
+                        agrees_with_frame_pair: r.try_get::<Option<i64>, _>(27)?.map(|a| a != 0),
                     })
                 })
                 .collect()

@@ -227,6 +227,9 @@ pub struct StoredPair {
     pub scale_borrowed: bool,
     pub found_by: String,
     pub refined: bool,
+    /// As [`PairRow::agrees_with_frame_pair`]; `None` for rows stored before the column
+    /// existed (nobody compared them).
+    pub agrees_with_frame_pair: Option<bool>,
 }
 
 /// A frame pair's panorama-to-panorama pose as stored, with its frames' times.
@@ -288,6 +291,7 @@ impl From<&PairRow> for StoredPair {
             scale_borrowed: row.scale_borrowed,
             found_by: row.found_by.as_str().into(),
             refined: row.refined,
+            agrees_with_frame_pair: Some(row.agrees_with_frame_pair),
         }
     }
 }

@@ -154,6 +154,10 @@ pub struct PairRow {
     /// The scale was not fitted to this frame pair's own views but borrowed from the metric
     /// poses of two frame pairs through a frame they share (`scale_source` is theirs).
     pub scale_borrowed: bool,
+    /// Its rotation between the panoramas agrees with its frame pair's largest agreeing group
+    /// of view pairs (the group the frame pair's pose is taken over); a view pair that does
+    /// not keeps its own pose, most likely a wrong one.
+    pub agrees_with_frame_pair: bool,
     pub found_by: FoundBy,
     pub refined: bool,
     pub model_name: String,

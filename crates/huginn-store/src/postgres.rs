@@ -177,7 +177,7 @@ pub const PAIR_COLUMNS: &str = "video_id, frame_a, frame_b, view_a, view_b, time
     yaw_a_deg, pitch_a_deg, yaw_b_deg, pitch_b_deg, initial_yaw_a_deg, initial_pitch_a_deg, initial_yaw_b_deg, \
     initial_pitch_b_deg, fov_deg, size_px, mu, qw, qx, qy, qz, rotation_deg, tx_m, ty_m, tz_m, translation_norm_m, \
     dir_x, dir_y, dir_z, sigma, scale_source, scale_borrowed, found_by, \
-    refined, model_name, model_version, parameter_set_id, lease_epoch";
+    refined, agrees_with_frame_pair, model_name, model_version, parameter_set_id, lease_epoch";
 
 pub(crate) const FRAME_PAIR_COLUMNS: &str = "video_id, frame_a, frame_b, qw, qx, qy, qz, tx_m, ty_m, tz_m, dir_x, dir_y, dir_z, \
     sigma, scale_source, scale_borrowed, view_pairs, lease_epoch";
@@ -225,6 +225,7 @@ pub fn pair_row(buf: &mut String, video_id: &str, p: &PairRow, parameter_set_id:
             &p.scale_borrowed,
             &text(p.found_by.as_str()),
             &p.refined,
+            &p.agrees_with_frame_pair,
             &text(&p.model_name),
             &text(&p.model_version),
             &parameter_set_id,

@@ -139,6 +139,7 @@ pub(crate) async fn commit(
             .bind(p.scale_borrowed)
             .bind(p.found_by.as_str())
             .bind(p.refined)
+            .bind(p.agrees_with_frame_pair)
             .bind(&p.model_name)
             .bind(&p.model_version)
             .bind(results.parameter_set_id)

@@ -177,6 +177,7 @@ fn results(store_params: i64, frames: u32, tag: &str) -> VideoResults {
                     FoundBy::Window
                 },
                 refined: true,
+                agrees_with_frame_pair: a % 3 != 2 || view == 0,
                 model_name: "huginn-sift".into(),
                 model_version: tag.into(),
             });
@@ -289,7 +290,11 @@ async fn stored_pairs_read_back_as_written(t: &TestStore) {
         assert_eq!(r.translation_m, e.translation_m);
         assert_eq!(r.translation_direction, e.translation_direction);
         assert_eq!((r.refined, r.scale_borrowed), (e.refined, e.scale_borrowed));
+        assert_eq!(r.agrees_with_frame_pair, e.agrees_with_frame_pair);
     }
+    // Both marks come back: a view pair its frame pair's pose bears out, and one it does not.
+    assert!(read.iter().any(|p| p.agrees_with_frame_pair == Some(false)));
+    assert!(read.iter().any(|p| p.agrees_with_frame_pair == Some(true)));
     assert!(
         read.iter()
             .any(|p| p.translation_m.is_none() && p.translation_direction.is_some())
@@ -518,6 +523,8 @@ async fn the_schema_refuses_what_validation_would_not_see(t: &TestStore) {
         "UPDATE frame_pairs SET dir_z = 0.9 WHERE frame_a = 0",
         "UPDATE frame_pairs SET tx_m = 0, ty_m = 0, tz_m = 3, sigma = 1, scale_source = 'truth', dir_x = NULL, \
          dir_y = NULL, dir_z = NULL WHERE frame_a = 0",
+        // Agreement with the frame pair is a yes or a no (or unknown, for old rows).
+        "UPDATE pairs SET agrees_with_frame_pair = 2 WHERE frame_a = 0",
     ] {
         assert!(raw_execute(s, bad).await.is_err(), "the schema must refuse {bad}");
     }
@@ -600,6 +607,8 @@ async fn rows_stored_before_the_direction_columns_get_theirs(t: &TestStore) {
         "{d:?}"
     );
     assert_eq!((pairs[1].translation_m, pairs[1].translation_direction), (None, None));
+    // Nobody compared these pairs with their frame pair's pose (a later migration's column).
+    assert!(pairs.iter().all(|p| p.agrees_with_frame_pair.is_none()));
     // SQLite has no sqrt to take a frame pair's norm with: its old frame pairs keep none.
     let expected = match folder {
         "postgres" => (Some(0.0), Some(0.6), Some(0.8)),

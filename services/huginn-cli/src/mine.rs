@@ -509,6 +509,7 @@ pub fn format_report(evaluation: &Evaluation) -> String {
          precision                 {:.3}  ({} of them truly overlap)\n\
          recall                    {:.3}  ({} of {} true window pairs)\n\
          rotation error (median)   {}\n\
+         … of pairs disagreeing    {}  ({} pairs disagree with their frame pair's pose)\n\
          direction error (median)  {}\n\
          … of pairs with no scale  {}  ({} pairs keep only a direction)\n\
          metric scale error (med.) {}  ({} pairs with a scale)\n\
@@ -522,6 +523,8 @@ pub fn format_report(evaluation: &Evaluation) -> String {
         r.true_pairs_found,
         r.true_pairs,
         opt(r.median_rotation_error_deg, "°", 1.0),
+        opt(r.median_disagreeing_rotation_error_deg, "°", 1.0),
+        r.disagreeing_pairs,
         opt(r.median_direction_error_deg, "°", 1.0),
         opt(r.median_unscaled_direction_error_deg, "°", 1.0),
         r.unscaled_direction_pairs,
