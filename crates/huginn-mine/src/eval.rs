@@ -17,7 +17,7 @@ use huginn_core::search;
 use huginn_store::StoredPair;
 use huginn_synth::Truth;
 use huginn_synth::oracle::Oracle;
-use nalgebra::{Quaternion as NQuaternion, UnitQuaternion, Vector3};
+use nalgebra::{Quaternion as NQuaternion, Rotation3, UnitQuaternion, Vector3};
 use serde::Serialize;
 use std::collections::BTreeSet;
 
@@ -67,6 +67,26 @@ fn quantile(mut v: Vec<f64>, q: f64) -> Option<f64> {
     Some(v[((q * v.len() as f64) as usize).min(v.len() - 1)])
 }
 
+/// Degrees between a stored rotation and the true one.
+fn rotation_error_deg(stored: &huginn_core::Quaternion, truth: &Rotation3<f64>) -> f64 {
+    let q = UnitQuaternion::from_quaternion(NQuaternion::new(stored.w, stored.x, stored.y, stored.z));
+    huginn_core::camera::rotation_angle_deg(&(q.to_rotation_matrix() * truth.inverse()))
+}
+
+/// Degrees between a stored unit direction and the true translation's (not zero).
+fn direction_error_deg(direction: [f64; 3], truth: &Vector3<f64>) -> f64 {
+    Vector3::from(direction)
+        .dot(&truth.normalize())
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees()
+}
+
+/// `| |t| − |t_true| | / |t_true|` (the true translation not zero).
+fn scale_error(translation_m: [f64; 3], truth: &Vector3<f64>) -> f64 {
+    (Vector3::from(translation_m).norm() - truth.norm()).abs() / truth.norm()
+}
+
 /// The frame pairs' panorama-to-panorama poses against the truth: what a user who cuts other
 /// views of the same two frames relies on.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -92,27 +112,13 @@ pub fn evaluate_frame_poses(truth: &Truth, frame_pairs: &[huginn_store::StoredFr
         let (wa, wb) = (fa.pose().world_from_pano(), fb.pose().world_from_pano());
         let true_rotation = wb.inverse() * wa;
         let true_t = wb.inverse() * (Vector3::from(fa.position_m) - Vector3::from(fb.position_m));
-        let q = UnitQuaternion::from_quaternion(NQuaternion::new(
-            fp.rotation.w,
-            fp.rotation.x,
-            fp.rotation.y,
-            fp.rotation.z,
-        ));
-        rotation.push(huginn_core::camera::rotation_angle_deg(
-            &(q.to_rotation_matrix() * true_rotation.inverse()),
-        ));
+        rotation.push(rotation_error_deg(&fp.rotation, &true_rotation));
         if true_t.norm() > 1e-6 {
             if let Some(d) = fp.translation_direction {
-                direction.push(
-                    Vector3::from(d)
-                        .dot(&true_t.normalize())
-                        .clamp(-1.0, 1.0)
-                        .acos()
-                        .to_degrees(),
-                );
+                direction.push(direction_error_deg(d, &true_t));
             }
             if let Some(t) = fp.translation_m {
-                scale.push((Vector3::from(t).norm() - true_t.norm()).abs() / true_t.norm());
+                scale.push(scale_error(t, &true_t));
             }
         }
     }
@@ -221,10 +227,7 @@ pub fn evaluate(
             continue;
         }
         correct += 1;
-        let q =
-            UnitQuaternion::from_quaternion(NQuaternion::new(p.rotation.w, p.rotation.x, p.rotation.y, p.rotation.z));
-        let rotation_error =
-            huginn_core::camera::rotation_angle_deg(&(q.to_rotation_matrix() * true_pair.rotation.inverse()));
+        let rotation_error = rotation_error_deg(&p.rotation, &true_pair.rotation);
         rotation.push(rotation_error);
         if p.agrees_with_frame_pair == Some(false) {
             disagreeing.push(rotation_error);
@@ -233,11 +236,7 @@ pub fn evaluate(
         if let Some(d) = p.translation_direction
             && truth_t.norm() > 1e-6
         {
-            let error = Vector3::from(d)
-                .dot(&truth_t.normalize())
-                .clamp(-1.0, 1.0)
-                .acos()
-                .to_degrees();
+            let error = direction_error_deg(d, &truth_t);
             direction.push(error);
             if p.translation_m.is_none() {
                 unscaled_direction.push(error);
@@ -246,9 +245,8 @@ pub fn evaluate(
         if let Some(t) = p.translation_m {
             scaled += 1;
             borrowed_pairs += usize::from(p.scale_borrowed);
-            let t = Vector3::from(t);
-            if truth_t.norm() > 1e-6 && t.norm() > 0.0 {
-                let error = (t.norm() - truth_t.norm()).abs() / truth_t.norm();
+            if truth_t.norm() > 1e-6 && Vector3::from(t).norm() > 0.0 {
+                let error = scale_error(t, &truth_t);
                 scale.push(error);
                 if p.scale_borrowed {
                     borrowed.push(error);

@@ -676,24 +676,20 @@ impl Miner {
         };
         let model_name = self.model.name();
         let mut gains = Vec::new();
-        let mut by_frames: BTreeMap<(usize, usize), Vec<&Kept>> = BTreeMap::new();
-        for k in &kept {
-            by_frames.entry((k.t, k.u)).or_default().push(k);
+        // Each frame pair's view pairs (indices into `kept`), and whether each agrees with its
+        // frame pair's largest agreeing group: found once, for the rows and the frame poses.
+        let mut by_frames: BTreeMap<(usize, usize), Vec<usize>> = BTreeMap::new();
+        for (n, k) in kept.iter().enumerate() {
+            by_frames.entry((k.t, k.u)).or_default().push(n);
         }
-        // Whether each kept pair agrees with its frame pair's largest agreeing group, by
-        // frame pair and view combination.
-        let agreement_deg = self.config.frame_pose_agreement_deg;
-        let mut agreement: BTreeMap<(usize, usize, usize, usize), bool> = BTreeMap::new();
+        let members = |list: &[usize]| list.iter().map(|&n| &kept[n]).collect::<Vec<_>>();
+        let mut agrees = vec![false; kept.len()];
         for list in by_frames.values() {
-            let group = agreeing_view_pairs(list.iter().map(|k| (&k.refined, &k.estimate)), agreement_deg);
-            for (k, a) in list.iter().zip(group) {
-                agreement.insert((k.t, k.u, k.view_a, k.view_b), a);
+            let agreeing = agreeing_kept(&members(list), self.config.frame_pose_agreement_deg);
+            for (&n, a) in list.iter().zip(agreeing) {
+                agrees[n] = a;
             }
         }
-        let agrees: Vec<bool> = kept
-            .iter()
-            .map(|k| agreement[&(k.t, k.u, k.view_a, k.view_b)])
-            .collect();
         summary.disagreeing_view_pairs = agrees.iter().filter(|&&a| !a).count();
         let pairs: Vec<PairRow> = kept
             .iter()
@@ -742,7 +738,10 @@ impl Miner {
         };
         let frame_pairs = by_frames
             .iter()
-            .map(|(&(t, u), list)| frame_pair(frames[t].index, frames[u].index, list, agreement_deg))
+            .map(|(&(t, u), list)| {
+                let agreeing: Vec<bool> = list.iter().map(|&n| agrees[n]).collect();
+                frame_pair(frames[t].index, frames[u].index, &members(list), &agreeing)
+            })
             .collect();
         Mined {
             frames,
@@ -842,15 +841,20 @@ fn agreeing_view_pairs<'a>(
         .collect()
 }
 
-/// The frame pair's pose over the view pairs of `list` that agree on its rotation.
-fn pano_pose(list: &[&Kept], agreement_deg: f64) -> PanoPose {
-    let agreeing = agreeing_view_pairs(list.iter().map(|k| (&k.refined, &k.estimate)), agreement_deg);
+/// [`agreeing_view_pairs`] of one frame pair's kept pairs.
+fn agreeing_kept(list: &[&Kept], agreement_deg: f64) -> Vec<bool> {
+    agreeing_view_pairs(list.iter().map(|k| (&k.refined, &k.estimate)), agreement_deg)
+}
+
+/// The frame pair's pose over the view pairs of `list` that agree on its rotation
+/// (`agreeing`, one per view pair, from [`agreeing_kept`]).
+fn pano_pose(list: &[&Kept], agreeing: &[bool]) -> PanoPose {
     let mut q_sum = nalgebra::Vector4::zeros();
     let mut reference: Option<UnitQuaternion<f64>> = None;
     let (mut t_sum, mut t_weight, mut sigma_sum) = (Vector3::zeros(), 0.0, 0.0);
     let mut direction_sum = Vector3::zeros();
     let mut source = ScaleSource::None;
-    for (k, _) in list.iter().zip(&agreeing).filter(|(_, a)| **a) {
+    for (k, _) in list.iter().zip(agreeing).filter(|(_, a)| **a) {
         let pose = k.estimate.pose.expect("kept pairs have a pose");
         let pb = k.refined.1.pano_from_camera();
         let r = pano_rotation(&k.refined, &k.estimate).expect("kept pairs have a pose");
@@ -883,8 +887,8 @@ fn pano_pose(list: &[&Kept], agreement_deg: f64) -> PanoPose {
     }
 }
 
-fn frame_pair(frame_a: u32, frame_b: u32, list: &[&Kept], agreement_deg: f64) -> FramePairRow {
-    let pose = pano_pose(list, agreement_deg);
+fn frame_pair(frame_a: u32, frame_b: u32, list: &[&Kept], agreeing: &[bool]) -> FramePairRow {
+    let pose = pano_pose(list, agreeing);
     FramePairRow {
         frame_a,
         frame_b,
@@ -917,9 +921,10 @@ fn borrow_scales(kept: &mut Vec<Kept>, config: &MineConfig, summary: &mut Summar
     let mut poses = Vec::new();
     let mut members = Vec::new();
     for (&frames, list) in &by_frames {
+        let view_pairs: Vec<&Kept> = list.iter().map(|&n| &kept[n]).collect();
         let pose = pano_pose(
-            &list.iter().map(|&n| &kept[n]).collect::<Vec<_>>(),
-            config.frame_pose_agreement_deg,
+            &view_pairs,
+            &agreeing_kept(&view_pairs, config.frame_pose_agreement_deg),
         );
         let (translation, metric) = match (pose.metric, pose.direction) {
             (Some((t, _, ScaleSource::DepthModel)), _) => (t, Some(CoreScaleSource::DepthModel)),
