@@ -7,6 +7,8 @@
 //! * [`camera`]: the frames Huginn works in (panorama, view camera, world) and the rotations
 //!   between them, view specifications and their pinhole intrinsics.
 //! * [`consensus`]: which of a frame pair's view pairs agree on its panorama rotation.
+//! * [`graph`]: metric baselines averaged over the whole frame graph (rotation and
+//!   translation averaging).
 //! * [`equirect`]: the mapping between directions and equirectangular pixel coordinates.
 //! * [`lease`]: the lease policy: ready-queue order, retry backoff, dead letters, video states.
 //! * [`projection`]: cutting perspective views out of an equirectangular panorama.
@@ -18,6 +20,7 @@
 pub mod camera;
 pub mod consensus;
 pub mod equirect;
+pub mod graph;
 pub mod lease;
 pub mod projection;
 pub mod quaternion;

@@ -296,6 +296,15 @@ pub struct FramePose {
     pub metric: Option<ScaleSource>,
 }
 
+impl FramePose {
+    /// The translation's length, where it is positive and finite: a pose without one has no
+    /// direction to measure a baseline along.
+    pub fn translation_length(&self) -> Option<f64> {
+        let length = self.translation.norm();
+        (length > 0.0 && length.is_finite()).then_some(length)
+    }
+}
+
 /// How far a composed pose may disagree with a frame pair's own before it lends no scale,
 /// and how many metric poses a composition may chain.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -470,10 +479,7 @@ pub fn chained_scales(poses: &[FramePose], settings: &ChainSettings) -> Vec<Opti
                 return None;
             }
             let (a, b) = p.frames;
-            let own_length = p.translation.norm();
-            if !(own_length > 0.0 && own_length.is_finite()) {
-                return None;
-            }
+            let own_length = p.translation_length()?;
             let direction = p.translation / own_length;
             let hops_to_b = graph.hops_to(b, settings.max_chained_poses);
             (2..=settings.max_chained_poses).find_map(|length| {
@@ -507,7 +513,7 @@ pub fn chained_scales(poses: &[FramePose], settings: &ChainSettings) -> Vec<Opti
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::camera::ViewSpec;
     use proptest::prelude::*;
@@ -642,7 +648,7 @@ mod tests {
 
     /// Frame poses of cameras at `centres` turned by `yaws` (radians, about the vertical, with
     /// a little roll): `x_i = R_i·(x_world − c_i)`, so `R_ab = R_b·R_aᵀ` and `t_ab = R_b·(c_a − c_b)`.
-    fn frame_pose(centres: &[Vector3<f64>], yaws: &[f64], (a, b): (usize, usize)) -> FramePose {
+    pub(crate) fn frame_pose(centres: &[Vector3<f64>], yaws: &[f64], (a, b): (usize, usize)) -> FramePose {
         let turn = |i: usize| Rotation3::from_euler_angles(0.02 * i as f64, yaws[i], 0.0);
         FramePose {
             frames: (a, b),

@@ -155,6 +155,52 @@ impl BorrowScaleConfig {
     }
 }
 
+/// Every scale read back from the whole frame graph of fitted scales
+/// (`huginn_core::graph::averaged_scales`): each frame placed by all the fitted poses at once,
+/// so that one fit far from the others is outvoted and every frame pair between placed frames
+/// has a baseline. Runs after borrowing; a frame pair it cannot place keeps what it had.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AverageScaleConfig {
+    pub enabled: bool,
+    /// A camera-height fit's expected relative error along its baseline.
+    pub camera_height_length_error: f64,
+    /// A depth-model fit's expected relative error along its baseline.
+    pub depth_model_length_error: f64,
+    /// A fitted translation's expected direction error, degrees.
+    pub direction_error_deg: f64,
+    /// Most angle between a frame pair's rotation and the averaged rotations, degrees.
+    pub max_rotation_deg: f64,
+    /// Most angle between a frame pair's translation and the averaged positions, degrees.
+    pub max_direction_deg: f64,
+}
+
+impl Default for AverageScaleConfig {
+    fn default() -> Self {
+        let s = huginn_core::graph::AveragingSettings::default();
+        Self {
+            enabled: true,
+            camera_height_length_error: s.camera_height_length_error,
+            depth_model_length_error: s.depth_model_length_error,
+            direction_error_deg: s.direction_error_deg,
+            max_rotation_deg: s.max_rotation_deg,
+            max_direction_deg: s.max_direction_deg,
+        }
+    }
+}
+
+impl AverageScaleConfig {
+    pub fn settings(&self) -> huginn_core::graph::AveragingSettings {
+        huginn_core::graph::AveragingSettings {
+            camera_height_length_error: self.camera_height_length_error,
+            depth_model_length_error: self.depth_model_length_error,
+            direction_error_deg: self.direction_error_deg,
+            max_rotation_deg: self.max_rotation_deg,
+            max_direction_deg: self.max_direction_deg,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PropagationConfig {
@@ -207,6 +253,7 @@ pub struct MineConfig {
     /// floor still pools them all: leaving them out of it measured worse.)
     pub frame_pose_agreement_deg: f64,
     pub borrow_scale: BorrowScaleConfig,
+    pub average_scale: AverageScaleConfig,
     pub refine: RefineConfig,
     pub propagation: PropagationConfig,
     /// Panoramas are resampled to this width before views are cut (enough for 512-pixel views
@@ -235,6 +282,7 @@ impl Default for MineConfig {
             min_translation_m: 0.25,
             frame_pose_agreement_deg: 5.0,
             borrow_scale: BorrowScaleConfig::default(),
+            average_scale: AverageScaleConfig::default(),
             refine: RefineConfig::default(),
             propagation: PropagationConfig::default(),
             working_width: 2048,
@@ -348,23 +396,27 @@ impl MineConfig {
             ));
         }
         let b = &self.borrow_scale;
-        if !(b.max_rotation_deg > 0.0 && b.max_rotation_deg <= 180.0) {
-            return bad(format!(
-                "borrow_scale.max_rotation_deg {} must be in (0, 180]",
-                b.max_rotation_deg
-            ));
-        }
-        if !(b.max_direction_deg > 0.0 && b.max_direction_deg < 90.0) {
-            return bad(format!(
-                "borrow_scale.max_direction_deg {} must be in (0, 90)",
-                b.max_direction_deg
-            ));
+        if let Some(m) = agreement_error("borrow_scale", b.max_rotation_deg, b.max_direction_deg) {
+            return bad(m);
         }
         if !(2..=MOST_CHAINED_POSES).contains(&b.max_chained_poses) {
             return bad(format!(
                 "borrow_scale.max_chained_poses {} must be in 2..={MOST_CHAINED_POSES}",
                 b.max_chained_poses
             ));
+        }
+        let a = &self.average_scale;
+        for (name, value) in [
+            ("camera_height_length_error", a.camera_height_length_error),
+            ("depth_model_length_error", a.depth_model_length_error),
+            ("direction_error_deg", a.direction_error_deg),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return bad(format!("average_scale.{name} {value} must be positive"));
+            }
+        }
+        if let Some(m) = agreement_error("average_scale", a.max_rotation_deg, a.max_direction_deg) {
+            return bad(m);
         }
         if self.working_width < 256 || !self.working_width.is_multiple_of(2) {
             return bad(format!("working_width {} must be even and ≥ 256", self.working_width));
@@ -407,6 +459,22 @@ impl MineConfig {
     pub fn run_parameters(&self, model: &str) -> serde_json::Value {
         serde_json::json!({ "mine": self.parameters(), "model": model, "huginn": env!("CARGO_PKG_VERSION") })
     }
+}
+
+/// What is wrong with a section's agreement tests (`borrow_scale` and `average_scale` share
+/// them): a rotation in (0, 180] degrees and a direction in (0, 90).
+fn agreement_error(section: &str, max_rotation_deg: f64, max_direction_deg: f64) -> Option<String> {
+    if !(max_rotation_deg > 0.0 && max_rotation_deg <= 180.0) {
+        return Some(format!(
+            "{section}.max_rotation_deg {max_rotation_deg} must be in (0, 180]"
+        ));
+    }
+    if !(max_direction_deg > 0.0 && max_direction_deg < 90.0) {
+        return Some(format!(
+            "{section}.max_direction_deg {max_direction_deg} must be in (0, 90)"
+        ));
+    }
+    None
 }
 
 #[cfg(test)]
@@ -471,6 +539,14 @@ mod tests {
             (
                 "[borrow_scale]\nmax_chained_poses = 9",
                 "borrow_scale.max_chained_poses 9",
+            ),
+            (
+                "[average_scale]\ndepth_model_length_error = 0",
+                "average_scale.depth_model_length_error 0",
+            ),
+            (
+                "[average_scale]\nmax_direction_deg = 90",
+                "average_scale.max_direction_deg 90",
             ),
         ] {
             std::fs::write(&path, text).unwrap();

@@ -44,6 +44,8 @@ pub struct Report {
     pub unscaled_direction_pairs: usize,
     /// Over every correct pair with a scale, fitted or borrowed.
     pub median_scale_error: Option<f64>,
+    /// The same pairs' 90th percentile: how far off the worst tenth of the baselines is.
+    pub p90_scale_error: Option<f64>,
     pub scaled_pairs: usize,
     /// Over the correct pairs whose scale was borrowed from neighbouring frame pairs.
     pub median_borrowed_scale_error: Option<f64>,
@@ -99,6 +101,7 @@ pub struct FramePoseReport {
     pub p90_direction_error_deg: Option<f64>,
     /// Over the frame pairs with metres, fitted or borrowed.
     pub median_scale_error: Option<f64>,
+    pub p90_scale_error: Option<f64>,
     pub scaled_frame_pairs: usize,
 }
 
@@ -129,7 +132,8 @@ pub fn evaluate_frame_poses(truth: &Truth, frame_pairs: &[huginn_store::StoredFr
         median_direction_error_deg: median(direction.clone()),
         p90_direction_error_deg: quantile(direction, 0.9),
         scaled_frame_pairs: scale.len(),
-        median_scale_error: median(scale),
+        median_scale_error: median(scale.clone()),
+        p90_scale_error: quantile(scale, 0.9),
     }
 }
 
@@ -276,7 +280,8 @@ pub fn evaluate(
         median_direction_error_deg: median(direction),
         unscaled_direction_pairs: unscaled_direction.len(),
         median_unscaled_direction_error_deg: median(unscaled_direction),
-        median_scale_error: median(scale),
+        median_scale_error: median(scale.clone()),
+        p90_scale_error: quantile(scale, 0.9),
         scaled_pairs: scaled,
         borrowed_scale_pairs: borrowed_pairs,
         median_borrowed_scale_error: median(borrowed),

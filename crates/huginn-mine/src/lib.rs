@@ -69,8 +69,12 @@ pub struct Summary {
     pub near_duplicates: usize,
     /// Kept without any metric scale (translation unknown), never silently dropped.
     pub unscaled: usize,
-    /// Kept with a scale borrowed from neighbouring frame pairs (`borrow_scale`).
+    /// Kept with a scale borrowed from neighbouring frame pairs (`borrow_scale`), or read
+    /// from the averaged frame graph where their own frame pair had none.
     pub borrowed_scales: usize,
+    /// Kept pairs whose baseline the frame graph's averaged positions set (`average_scale`),
+    /// fitted and borrowed alike.
+    pub averaged_scales: usize,
     pub refined: usize,
     /// Kept pairs whose first call fell short of τ and whose refined views passed.
     pub rescued: usize,
@@ -91,8 +95,9 @@ impl std::fmt::Display for Summary {
             f,
             "{} frames, {} model calls ({} window, {} refinement, {} propagation) and {} coarse estimates, \
              {} pairs kept ({} by propagation, {} near misses rescued by refinement) over {} frame pairs, \
-             {} without a metric scale ({} more borrowed one from neighbouring frame pairs), \
-             {} near-duplicates dropped, {} view pairs disagreeing with their frame pair's pose",
+             {} without a metric scale ({} more borrowed one from neighbouring frame pairs; {} baselines \
+             averaged over the frame graph), {} near-duplicates dropped, {} view pairs disagreeing with \
+             their frame pair's pose",
             self.frames,
             self.model_calls,
             self.window_calls,
@@ -105,6 +110,7 @@ impl std::fmt::Display for Summary {
             self.frame_pairs_kept,
             self.unscaled,
             self.borrowed_scales,
+            self.averaged_scales,
             self.near_duplicates,
             self.disagreeing_view_pairs
         )
@@ -173,6 +179,8 @@ struct Kept {
     source: ScaleSource,
     /// The scale came from neighbouring frame pairs.
     borrowed: bool,
+    /// The baseline came from the frame graph's averaged positions.
+    averaged: bool,
     found_by: FoundBy,
 }
 
@@ -381,8 +389,8 @@ impl Miner {
                 }
             }
         }
-        if self.config.borrow_scale.enabled {
-            borrow_scales(&mut kept, &self.config, &mut summary);
+        if self.config.borrow_scale.enabled || self.config.average_scale.enabled {
+            graph_scales(&mut kept, &self.config, &mut summary);
         }
         summary.frames = frame_rows.len();
         summary.kept = kept.len();
@@ -390,6 +398,7 @@ impl Miner {
         summary.kept_by_propagation = kept.len() - summary.kept_by_window;
         summary.unscaled = kept.iter().filter(|k| k.source == ScaleSource::None).count();
         summary.borrowed_scales = kept.iter().filter(|k| k.borrowed).count();
+        summary.averaged_scales = kept.iter().filter(|k| k.averaged).count();
         summary.frame_pairs_kept = kept.iter().map(|k| (k.t, k.u)).collect::<BTreeSet<_>>().len();
         counters.pairs_evaluated = summary.model_calls;
         progress(&counters);
@@ -555,6 +564,7 @@ impl Miner {
                 sigma,
                 source,
                 borrowed: false,
+                averaged: false,
                 found_by,
             });
         }
@@ -909,23 +919,26 @@ fn frame_pair(frame_a: u32, frame_b: u32, list: &[&Kept], agreeing: &[bool]) -> 
     }
 }
 
-/// Frame pairs none of whose view pairs has a scale borrow one from the frame pairs that have
-/// a fitted one (`huginn_core::scale::chained_scales`): every view pair of the frame pair gets
-/// the borrowed baseline along its own translation. A borrowed baseline under
-/// `min_translation_m` makes its view pairs near-duplicates, dropped as the others are.
-fn borrow_scales(kept: &mut Vec<Kept>, config: &MineConfig, summary: &mut Summary) {
+/// Scales from the frame graph, both over the frame pairs' poses as fitted:
+/// * `average_scale`: every frame pair that the fitted poses' averaged positions place
+///   (`huginn_core::graph::averaged_scales`) takes its baseline from them, fitted or not;
+/// * `borrow_scale`: a frame pair still without a scale borrows one along chains of fitted
+///   frame pairs (`huginn_core::scale::chained_scales`).
+///
+/// Every view pair of the frame pair gets the baseline along its own translation. A baseline
+/// under `min_translation_m` makes its view pairs near-duplicates, dropped as the others are.
+fn graph_scales(kept: &mut Vec<Kept>, config: &MineConfig, summary: &mut Summary) {
     let mut by_frames: BTreeMap<(usize, usize), Vec<usize>> = BTreeMap::new();
     for (n, k) in kept.iter().enumerate() {
         by_frames.entry((k.t, k.u)).or_default().push(n);
     }
     let mut poses = Vec::new();
+    let mut weights = Vec::new();
     let mut members = Vec::new();
     for (&frames, list) in &by_frames {
         let view_pairs: Vec<&Kept> = list.iter().map(|&n| &kept[n]).collect();
-        let pose = pano_pose(
-            &view_pairs,
-            &agreeing_kept(&view_pairs, config.frame_pose_agreement_deg),
-        );
+        let agreeing = agreeing_kept(&view_pairs, config.frame_pose_agreement_deg);
+        let pose = pano_pose(&view_pairs, &agreeing);
         let (translation, metric) = match (pose.metric, pose.direction) {
             (Some((t, _, ScaleSource::DepthModel)), _) => (t, Some(CoreScaleSource::DepthModel)),
             (Some((t, _, ScaleSource::CameraHeight)), _) => (t, Some(CoreScaleSource::CameraHeight)),
@@ -939,14 +952,38 @@ fn borrow_scales(kept: &mut Vec<Kept>, config: &MineConfig, summary: &mut Summar
             translation,
             metric,
         });
+        // The agreeing view pairs' μ: how much the frame pair's rotation rests on.
+        weights.push(
+            view_pairs
+                .iter()
+                .zip(&agreeing)
+                .filter(|(_, a)| **a)
+                .map(|(k, _)| k.estimate.confidence.max(1e-9))
+                .sum::<f64>()
+                .max(1e-9),
+        );
         members.push(list.clone());
     }
-    let chained = huginn_core::scale::chained_scales(&poses, &config.borrow_scale.chain_settings());
+    let averaged = if config.average_scale.enabled {
+        huginn_core::graph::averaged_scales(&poses, &weights, &config.average_scale.settings())
+    } else {
+        vec![None; poses.len()]
+    };
+    let chained = if config.borrow_scale.enabled {
+        huginn_core::scale::chained_scales(&poses, &config.borrow_scale.chain_settings())
+    } else {
+        vec![None; poses.len()]
+    };
     let mut drop = vec![false; kept.len()];
-    for (scale, list) in chained.iter().zip(&members) {
-        // The direction was a unit vector, so σ is the baseline in metres.
-        let Some(scale) = scale else { continue };
-        let baseline_m = scale.sigma;
+    for (((pose, averaged), chained), list) in poses.iter().zip(&averaged).zip(&chained).zip(&members) {
+        // The pose's translation is metric where fitted and a unit direction where not, so
+        // σ times its length is the baseline in metres.
+        let (baseline_m, source, from_average) = match (averaged, chained) {
+            (Some(a), _) => (a.sigma * pose.translation.norm(), a.source, true),
+            (None, Some(c)) => (c.sigma * pose.translation.norm(), c.source, false),
+            (None, None) => continue,
+        };
+        let fitted = pose.metric.is_some();
         for &n in list {
             let k = &mut kept[n];
             let Some(t) = k.estimate.pose.and_then(|p| p.translation) else {
@@ -960,8 +997,9 @@ fn borrow_scales(kept: &mut Vec<Kept>, config: &MineConfig, summary: &mut Summar
             let sigma = baseline_m / t.norm();
             k.translation_m = Some(t * sigma);
             k.sigma = Some(sigma);
-            k.source = stored_source(scale.source);
-            k.borrowed = true;
+            k.source = stored_source(source);
+            k.borrowed = !fitted;
+            k.averaged = from_average;
         }
     }
     let mut dropped = drop.into_iter();

@@ -158,11 +158,27 @@ fn mining_synthetic_scenes_meets_the_goals() {
         }
         disagreeing += r.disagreeing_pairs;
         assert!(r.stored_pairs >= 10, "{}: {r:?}", kind.name());
-        // The camera-height prior, one floor per frame pair: within 10% (the goal).
+        // The camera-height prior, one floor per frame pair, averaged over the frame graph:
+        // within 10% (the goal; 3.8%, 6.3% and 6.5%).
         let scale = r.median_scale_error.expect("some pairs are scaled");
         assert!(scale <= 0.10, "{}: median scale error {scale:.3}", kind.name());
-        // Scales borrowed through the frame graph add fitted baselines' errors: 14% on the
-        // street, 8% on the loop (and the room needs none).
+        // The averaged baselines also bring the floor fits that stray back: a tenth of the
+        // street's pairs were 53% or more off before (frames 0–3 68% long), now 7%.
+        let p90_scale = r.p90_scale_error.expect("some pairs are scaled");
+        assert!(p90_scale <= 0.2, "{}: p90 scale error {p90_scale:.3}", kind.name());
+        let p90_frame_scale = frame_poses.p90_scale_error.expect("scaled frame pairs");
+        assert!(
+            p90_frame_scale <= 0.2,
+            "{}: frame pairs' p90 scale error {p90_frame_scale:.3}",
+            kind.name()
+        );
+        assert!(
+            mined.summary.averaged_scales >= r.scaled_pairs * 9 / 10,
+            "{:?}",
+            mined.summary
+        );
+        // Scales from the frame graph where a frame pair has no fit of its own: 3.6% on the
+        // street, 9.6% on the loop (and the room needs none).
         if let Some(borrowed) = r.median_borrowed_scale_error {
             assert!(borrowed <= 0.2, "{}: borrowed scale error {borrowed:.3}", kind.name());
         }
@@ -368,6 +384,10 @@ fn depth_model_scale() {
     eprintln!("depth oracle: {r:?}");
     let scale = r.median_scale_error.expect("scaled pairs");
     assert!(scale <= 0.03, "depth-model scale error {:.2}%", scale * 100.0);
+    // Averaged over the frame graph with the depth model's own error (1%), the worst tenth
+    // comes in too: 4.0%, against 7.5% for the fits alone.
+    let p90 = r.p90_scale_error.expect("scaled pairs");
+    assert!(p90 <= 0.06, "depth-model p90 scale error {:.2}%", p90 * 100.0);
     assert!(
         mined
             .pairs

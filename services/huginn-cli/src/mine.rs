@@ -495,13 +495,14 @@ pub fn format_report(evaluation: &Evaluation) -> String {
         "frame pairs               {}\n\
          … rotation error          {} median, {} at the 90th percentile\n\
          … direction error         {} median, {} at the 90th percentile\n\
-         … metric scale error      {} median  ({} frame pairs with a scale)\n",
+         … metric scale error      {} median, {} at the 90th percentile  ({} frame pairs with a scale)\n",
         f.frame_pairs,
         opt(f.median_rotation_error_deg, "°", 1.0),
         opt(f.p90_rotation_error_deg, "°", 1.0),
         opt(f.median_direction_error_deg, "°", 1.0),
         opt(f.p90_direction_error_deg, "°", 1.0),
         opt(f.median_scale_error, "%", 100.0),
+        opt(f.p90_scale_error, "%", 100.0),
         f.scaled_frame_pairs,
     );
     let view_pairs = format!(
@@ -512,7 +513,7 @@ pub fn format_report(evaluation: &Evaluation) -> String {
          … of pairs disagreeing    {}  ({} pairs disagree with their frame pair's pose)\n\
          direction error (median)  {}\n\
          … of pairs with no scale  {}  ({} pairs keep only a direction)\n\
-         metric scale error (med.) {}  ({} pairs with a scale)\n\
+         metric scale error (med.) {}  ({} at the 90th percentile; {} pairs with a scale)\n\
          borrowed scale error      {}  ({} pairs borrowed a scale)\n\
          found by propagation      {}\n\
          model calls per kept pair {}\n",
@@ -529,6 +530,7 @@ pub fn format_report(evaluation: &Evaluation) -> String {
         opt(r.median_unscaled_direction_error_deg, "°", 1.0),
         r.unscaled_direction_pairs,
         opt(r.median_scale_error, "%", 100.0),
+        opt(r.p90_scale_error, "%", 100.0),
         r.scaled_pairs,
         opt(r.median_borrowed_scale_error, "%", 100.0),
         r.borrowed_scale_pairs,

@@ -1,0 +1,485 @@
+//! Metric baselines averaged over the whole frame graph.
+//!
+//! Each frame pair's camera-height scale is fitted on its own, and the fits' errors are
+//! independent: most are within a few per cent, but a floor seen from far apart can be fitted
+//! tens of per cent long (on the synthetic street, frames 0–3 68%, 2–4 83%). The frame graph
+//! holds the same baselines many times over: frames 0–3 are also 0–1, 1–2 and 2–3 end to end.
+//! [`averaged_scales`] places every frame in one frame by all the fitted poses at once, and
+//! reads each frame pair's baseline back from the positions:
+//!
+//! 1. **Rotations.** Each frame's panorama orientation `W` (`x_world = W·x_pano`), from a
+//!    maximum spanning forest of the poses (by weight), then refined by robust chordal
+//!    averaging: a pose `x_b = R·x_a + t` says `W_a = W_b·R`, and a pose far from the others'
+//!    consensus weighs less. A pose whose rotation stays more than `max_rotation_deg` from the
+//!    averaged ones is inconsistent: it places nothing and is given nothing.
+//! 2. **Positions.** `c_a − c_b = W_b·t` for every fitted pose: linear least squares over the
+//!    frames' centres, each fitted translation weighted by its expected error (a share of its
+//!    length along it, by where its scale came from, and `direction_error_deg` across it),
+//!    with Huber reweighting so that a fit far from the others' consensus counts less. The
+//!    normal equations are sparse (frames link only to the frames of their window) and solved
+//!    by a sparse Cholesky factorisation, so memory grows with the poses, not with the square
+//!    of the frames.
+//! 3. **Baselines.** Every consistent pose whose two frames the fitted poses connect (a
+//!    *metric component*) takes the length of `c_a − c_b` along its own direction, where that
+//!    direction is within `max_direction_deg` of `c_a − c_b`. Poses between components, or in
+//!    none, get nothing: no metric path fixes their length.
+
+use crate::consensus::angle_between;
+use crate::scale::{FramePose, ScaleSource};
+use nalgebra::{DMatrix, Matrix3, Rotation3, Vector3};
+use nalgebra_sparse::{CooMatrix, CscMatrix, factorization::CscCholesky};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// The error model of the fitted poses and the agreement a pose needs to be given a baseline.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct AveragingSettings {
+    /// A baseline fitted by the camera-height prior: its expected relative error along its
+    /// direction.
+    pub camera_height_length_error: f64,
+    /// A baseline fitted to a depth model's metric depth: its expected relative error (a good
+    /// depth model is far tighter than a floor fit; with the synthetic depth oracle, 8% here
+    /// doubled the median error that 1% brought down).
+    pub depth_model_length_error: f64,
+    /// A fitted translation's expected direction error, degrees.
+    pub direction_error_deg: f64,
+    /// Between a pose's rotation and the averaged rotations, degrees.
+    pub max_rotation_deg: f64,
+    /// Between a pose's translation direction and the averaged positions, degrees.
+    pub max_direction_deg: f64,
+}
+
+impl Default for AveragingSettings {
+    fn default() -> Self {
+        Self {
+            camera_height_length_error: 0.08,
+            depth_model_length_error: 0.01,
+            direction_error_deg: 1.0,
+            max_rotation_deg: 3.0,
+            max_direction_deg: 10.0,
+        }
+    }
+}
+
+/// A frame pair's baseline from the averaged positions.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AveragedScale {
+    /// Multiplies the pose's own translation to give metres (near 1 for a fit the graph bears
+    /// out).
+    pub sigma: f64,
+    /// The camera-height prior if any fitted pose of the component used it, else the depth model.
+    pub source: ScaleSource,
+}
+
+/// Robust chordal averaging: iterations, and the residual at which a pose's weight halves.
+const ROTATION_ITERATIONS: usize = 30;
+const ROTATION_ROBUST_DEG: f64 = 2.0;
+/// Huber reweighting of the positions: iterations, and the normalised residual beyond which a
+/// fitted pose's weight falls.
+const POSITION_ITERATIONS: usize = 10;
+const HUBER: f64 = 1.0;
+
+/// For every pose, its baseline from the whole graph of fitted poses ([module docs](self));
+/// `None` where no metric component holds both its frames, where its rotation or direction
+/// disagrees with the averaged ones, or where its translation has no length. `weights` (one
+/// per pose, positive: its view pairs' total μ, say) rank the poses for the rotations' first
+/// spanning forest and weigh them in their averaging.
+pub fn averaged_scales(
+    poses: &[FramePose],
+    weights: &[f64],
+    settings: &AveragingSettings,
+) -> Vec<Option<AveragedScale>> {
+    assert_eq!(poses.len(), weights.len(), "one weight per pose");
+    let frames: Vec<usize> = {
+        let mut f: Vec<usize> = poses.iter().flat_map(|p| [p.frames.0, p.frames.1]).collect();
+        f.sort_unstable();
+        f.dedup();
+        f
+    };
+    let index: BTreeMap<usize, usize> = frames.iter().enumerate().map(|(i, &f)| (f, i)).collect();
+    let edges: Vec<(usize, usize)> = poses.iter().map(|p| (index[&p.frames.0], index[&p.frames.1])).collect();
+    let max_rotation = settings.max_rotation_deg.to_radians();
+    let world = averaged_rotations(frames.len(), &edges, poses, weights, max_rotation);
+    let consistent: Vec<bool> = poses
+        .iter()
+        .zip(&edges)
+        .map(|(p, &(a, b))| angle_between(&(world[b].inverse() * world[a]), &p.rotation) <= max_rotation)
+        .collect();
+    let fitted = |k: usize| consistent[k] && poses[k].metric.is_some() && poses[k].translation_length().is_some();
+    // Metric components: frames the consistent fitted poses connect.
+    let mut components = UnionFind::new(frames.len());
+    for (k, &(a, b)) in edges.iter().enumerate() {
+        if fitted(k) {
+            components.union(a, b);
+        }
+    }
+    let component: Vec<usize> = (0..frames.len()).map(|f| components.find(f)).collect();
+    let mut component_frames: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+    for (f, &root) in component.iter().enumerate() {
+        component_frames.entry(root).or_default().push(f);
+    }
+    // Each component's poses: both frames in it and the rotation consistent.
+    let mut component_poses: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+    for (k, &(a, b)) in edges.iter().enumerate() {
+        if consistent[k] && component[a] == component[b] {
+            component_poses.entry(component[a]).or_default().push(k);
+        }
+    }
+    let min_cos = settings.max_direction_deg.to_radians().cos();
+    let mut out = vec![None; poses.len()];
+    for (root, members) in &component_poses {
+        let fitted_poses: Vec<usize> = members.iter().copied().filter(|&k| fitted(k)).collect();
+        if fitted_poses.is_empty() {
+            continue;
+        }
+        let nodes = &component_frames[root];
+        let Some(centres) = averaged_positions(nodes, &edges, poses, &world, &fitted_poses, settings) else {
+            continue;
+        };
+        let camera_height = fitted_poses
+            .iter()
+            .any(|&k| poses[k].metric == Some(ScaleSource::CameraHeight));
+        let source = if camera_height {
+            ScaleSource::CameraHeight
+        } else {
+            ScaleSource::DepthModel
+        };
+        for &k in members {
+            let p = &poses[k];
+            let (a, b) = edges[k];
+            let Some(own_length) = p.translation_length() else {
+                continue;
+            };
+            let direction = world[b] * (p.translation / own_length);
+            let between = centres[&a] - centres[&b];
+            let along = between.dot(&direction);
+            if along > 0.0 && along >= min_cos * between.norm() {
+                out[k] = Some(AveragedScale {
+                    sigma: along / own_length,
+                    source,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// Each frame's `W` (`x_world = W·x_pano`): a maximum spanning forest by weight (each tree's
+/// first frame at the identity), then robust chordal averaging, every frame at once; in the
+/// second half of the iterations, a pose more than `max_rotation` (radians) off weighs nothing.
+fn averaged_rotations(
+    frame_count: usize,
+    edges: &[(usize, usize)],
+    poses: &[FramePose],
+    weights: &[f64],
+    max_rotation: f64,
+) -> Vec<Rotation3<f64>> {
+    let mut order: Vec<usize> = (0..poses.len()).collect();
+    order.sort_by(|&x, &y| weights[y].total_cmp(&weights[x]).then(edges[x].cmp(&edges[y])));
+    let mut forest = UnionFind::new(frame_count);
+    let mut tree: Vec<Vec<(usize, usize)>> = vec![Vec::new(); frame_count];
+    for k in order {
+        let (a, b) = edges[k];
+        if forest.union(a, b) {
+            tree[a].push((k, b));
+            tree[b].push((k, a));
+        }
+    }
+    let mut world: Vec<Option<Rotation3<f64>>> = vec![None; frame_count];
+    for root in 0..frame_count {
+        if world[root].is_some() {
+            continue;
+        }
+        world[root] = Some(Rotation3::identity());
+        let mut stack = vec![root];
+        while let Some(f) = stack.pop() {
+            let here = world[f].expect("visited frames are placed");
+            for &(k, other) in &tree[f] {
+                if world[other].is_none() {
+                    world[other] = Some(neighbour_estimate(&here, f, &poses[k], edges[k].0));
+                    stack.push(other);
+                }
+            }
+        }
+    }
+    let mut world: Vec<Rotation3<f64>> = world
+        .into_iter()
+        .map(|w| w.expect("every frame is in a tree"))
+        .collect();
+    let robust = ROTATION_ROBUST_DEG.to_radians();
+    for iteration in 0..ROTATION_ITERATIONS {
+        let mut sums = vec![Matrix3::<f64>::zeros(); frame_count];
+        for (k, p) in poses.iter().enumerate() {
+            let (a, b) = edges[k];
+            let residual = angle_between(&(world[b].inverse() * world[a]), &p.rotation);
+            if iteration >= ROTATION_ITERATIONS / 2 && residual > max_rotation {
+                continue;
+            }
+            let w = weights[k] / (1.0 + (residual / robust).powi(2));
+            sums[a] += neighbour_estimate(&world[b], b, p, a).matrix() * w;
+            sums[b] += neighbour_estimate(&world[a], a, p, a).matrix() * w;
+        }
+        world = sums
+            .iter()
+            .zip(&world)
+            .map(|(sum, old)| nearest_rotation(sum).unwrap_or(*old))
+            .collect();
+    }
+    world
+}
+
+/// What pose `x_b = R·x_a + t` between frames a and b says of the other frame's `W`, given
+/// frame `from`'s (a or b): `W_a = W_b·R`, `W_b = W_a·Rᵀ`.
+fn neighbour_estimate(from_world: &Rotation3<f64>, from: usize, pose: &FramePose, a: usize) -> Rotation3<f64> {
+    if from == a {
+        from_world * pose.rotation.inverse()
+    } else {
+        from_world * pose.rotation
+    }
+}
+
+/// The rotation nearest a sum of rotations (the chordal mean), by SVD; `None` for a zero sum.
+fn nearest_rotation(m: &Matrix3<f64>) -> Option<Rotation3<f64>> {
+    if m.norm() < 1e-12 {
+        return None;
+    }
+    let svd = m.svd(true, true);
+    let (u, v_t) = (svd.u?, svd.v_t?);
+    let mut r = u * v_t;
+    if r.determinant() < 0.0 {
+        let mut u = u;
+        u.column_mut(2).neg_mut();
+        r = u * v_t;
+    }
+    Some(Rotation3::from_matrix_unchecked(r))
+}
+
+/// The centres of one metric component's frames (`nodes`, indices), by Huber-reweighted
+/// least squares over its fitted poses; the first frame's centre is held near the origin
+/// (only differences are read). `None` if the factorisation fails.
+fn averaged_positions(
+    nodes: &[usize],
+    edges: &[(usize, usize)],
+    poses: &[FramePose],
+    world: &[Rotation3<f64>],
+    fitted_poses: &[usize],
+    settings: &AveragingSettings,
+) -> Option<BTreeMap<usize, Vector3<f64>>> {
+    let local: BTreeMap<usize, usize> = nodes.iter().enumerate().map(|(i, &f)| (f, i)).collect();
+    let size = 3 * nodes.len();
+    // Each fitted pose: its world vector c_a − c_b and its information matrix (without the
+    // Huber weight).
+    let measurements: Vec<(usize, usize, Vector3<f64>, Matrix3<f64>)> = fitted_poses
+        .iter()
+        .map(|&k| {
+            let (a, b) = edges[k];
+            let v = world[b] * poses[k].translation;
+            let s = v.norm();
+            let u = v / s;
+            let along = u * u.transpose();
+            let length_error = match poses[k].metric {
+                Some(ScaleSource::DepthModel) => settings.depth_model_length_error,
+                _ => settings.camera_height_length_error,
+            };
+            let info = along / (length_error * s).powi(2)
+                + (Matrix3::identity() - along) / (settings.direction_error_deg.to_radians() * s).powi(2);
+            (local[&a], local[&b], v, info)
+        })
+        .collect();
+    let mut huber = vec![1.0; measurements.len()];
+    let mut centres = DMatrix::<f64>::zeros(size, 1);
+    for _ in 0..POSITION_ITERATIONS {
+        let mut normal = CooMatrix::new(size, size);
+        let mut rhs = DMatrix::<f64>::zeros(size, 1);
+        let mut anchor = 0.0;
+        for (&(a, b, v, info), &w) in measurements.iter().zip(&huber) {
+            let m = info * w;
+            for (i, si) in [(a, 1.0), (b, -1.0)] {
+                for (j, sj) in [(a, 1.0), (b, -1.0)] {
+                    normal.push_matrix(3 * i, 3 * j, &(m * (si * sj)));
+                }
+                let g = m * v * si;
+                for r in 0..3 {
+                    rhs[(3 * i + r, 0)] += g[r];
+                }
+            }
+            anchor += m.trace();
+        }
+        // The gauge: the first centre near the origin, as stiff as an average pose.
+        let anchor = anchor / (3.0 * measurements.len().max(1) as f64);
+        normal.push_matrix(0, 0, &(Matrix3::<f64>::identity() * anchor.max(1e-9)));
+        let factor = CscCholesky::factor(&CscMatrix::from(&normal)).ok()?;
+        centres = factor.solve(&rhs);
+        let centre = |i: usize| Vector3::new(centres[(3 * i, 0)], centres[(3 * i + 1, 0)], centres[(3 * i + 2, 0)]);
+        for (&(a, b, v, info), w) in measurements.iter().zip(huber.iter_mut()) {
+            let r = centre(a) - centre(b) - v;
+            let normalised = r.dot(&(info * r)).max(0.0).sqrt();
+            *w = if normalised <= HUBER { 1.0 } else { HUBER / normalised };
+        }
+    }
+    Some(
+        nodes
+            .iter()
+            .enumerate()
+            .map(|(i, &f)| {
+                (
+                    f,
+                    Vector3::new(centres[(3 * i, 0)], centres[(3 * i + 1, 0)], centres[(3 * i + 2, 0)]),
+                )
+            })
+            .collect(),
+    )
+}
+
+/// Disjoint sets over `0..n`, with path halving.
+struct UnionFind {
+    parent: Vec<usize>,
+}
+
+impl UnionFind {
+    fn new(n: usize) -> Self {
+        Self {
+            parent: (0..n).collect(),
+        }
+    }
+
+    fn find(&mut self, mut x: usize) -> usize {
+        while self.parent[x] != x {
+            self.parent[x] = self.parent[self.parent[x]];
+            x = self.parent[x];
+        }
+        x
+    }
+
+    /// Joins the sets of `a` and `b`; false if they were one already. The smaller root stays
+    /// the root, so the result does not depend on the order of equal work.
+    fn union(&mut self, a: usize, b: usize) -> bool {
+        let (ra, rb) = (self.find(a), self.find(b));
+        if ra == rb {
+            return false;
+        }
+        let (keep, join) = (ra.min(rb), ra.max(rb));
+        self.parent[join] = keep;
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scale::tests::frame_pose as pose;
+    use proptest::prelude::*;
+
+    /// Every frame pair within `window` frames of a walk of `n` frames.
+    fn walk(n: usize, window: usize) -> (Vec<Vector3<f64>>, Vec<f64>, Vec<FramePose>) {
+        let centres: Vec<Vector3<f64>> = (0..n)
+            .map(|i| Vector3::new(1.3 * i as f64, 0.05 * (i % 2) as f64, 0.4 * (i as f64 * 0.7).sin()))
+            .collect();
+        let yaws: Vec<f64> = (0..n).map(|i| 0.4 * i as f64 - 1.0).collect();
+        let poses = (0..n)
+            .flat_map(|a| (a + 1..n.min(a + window + 1)).map(move |b| (a, b)))
+            .map(|pair| pose(&centres, &yaws, pair))
+            .collect();
+        (centres, yaws, poses)
+    }
+
+    fn baseline_error(p: &FramePose, s: &Option<AveragedScale>, truth: f64) -> f64 {
+        let s = s.expect("a baseline");
+        (s.sigma * p.translation.norm() - truth).abs() / truth
+    }
+
+    proptest! {
+        /// A consistent graph of exact fitted poses and direction-only ones (of any length):
+        /// every pose gets its true baseline, whatever the frames' turns and the unknown units.
+        #[test]
+        fn a_consistent_graph_gives_every_pose_its_baseline(
+            centres in prop::collection::vec((-20.0f64..20.0, -0.3f64..0.3, -20.0f64..20.0), 3..9),
+            yaws in prop::collection::vec(-3.1f64..3.1, 9),
+            units in prop::collection::vec(0.05f64..20.0, 36),
+            unscaled in prop::collection::vec(any::<bool>(), 36),
+        ) {
+            let centres: Vec<Vector3<f64>> = centres.iter().map(|&(x, y, z)| Vector3::new(x, y, z)).collect();
+            let n = centres.len();
+            for a in 0..n {
+                for b in a + 1..n {
+                    prop_assume!((centres[a] - centres[b]).norm() > 0.5);
+                }
+            }
+            let mut poses: Vec<FramePose> = (0..n)
+                .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
+                .map(|pair| pose(&centres, &yaws, pair))
+                .collect();
+            // Consecutive frames stay fitted, so that every frame is in one metric component.
+            for (k, p) in poses.iter_mut().enumerate() {
+                if unscaled[k] && p.frames.1 != p.frames.0 + 1 {
+                    p.translation /= units[k];
+                    p.metric = None;
+                }
+            }
+            let weights = vec![1.0; poses.len()];
+            let averaged = averaged_scales(&poses, &weights, &AveragingSettings::default());
+            for (p, s) in poses.iter().zip(&averaged) {
+                let truth = (centres[p.frames.0] - centres[p.frames.1]).norm();
+                let error = baseline_error(p, s, truth);
+                prop_assert!(error < 1e-6, "{:?}: {:?}, {} off", p.frames, s, error);
+                prop_assert_eq!(s.unwrap().source, ScaleSource::CameraHeight);
+            }
+        }
+    }
+
+    /// One fit 70% long among exact ones is brought back to the baseline the others agree on,
+    /// and the others stay where they were.
+    #[test]
+    fn a_fit_far_from_the_others_is_brought_back() {
+        let (centres, _, mut poses) = walk(8, 3);
+        let wrong = poses.iter().position(|p| p.frames == (2, 5)).unwrap();
+        poses[wrong].translation *= 1.7;
+        let averaged = averaged_scales(&poses, &vec![1.0; poses.len()], &AveragingSettings::default());
+        for (k, (p, s)) in poses.iter().zip(&averaged).enumerate() {
+            let truth = (centres[p.frames.0] - centres[p.frames.1]).norm();
+            let error = baseline_error(p, s, truth);
+            let allowed = if k == wrong { 0.05 } else { 0.02 };
+            assert!(error < allowed, "{:?}: {error:.4} off", p.frames);
+        }
+        assert!((averaged[wrong].unwrap().sigma - 1.0 / 1.7).abs() < 0.05);
+    }
+
+    /// A pose whose rotation is far from what the others agree on gets nothing and moves
+    /// nothing; nor does a pose between frames that no fitted pose connects.
+    #[test]
+    fn wrong_rotations_and_unconnected_frames_get_nothing() {
+        let (centres, yaws, mut poses) = walk(8, 2);
+        let turned = poses.iter().position(|p| p.frames == (3, 4)).unwrap();
+        poses[turned].rotation = Rotation3::from_euler_angles(0.0, 0.8, 0.0) * poses[turned].rotation;
+        // Frames 8 and 9: fitted to each other, linked to the walk only by a direction.
+        let far = |i: usize| Vector3::new(30.0 + i as f64, 0.0, 5.0);
+        let mut centres = centres;
+        let mut yaws = yaws;
+        centres.extend([far(0), far(1)]);
+        yaws.extend([0.3, 0.5]);
+        poses.push(pose(&centres, &yaws, (8, 9)));
+        let mut link = pose(&centres, &yaws, (7, 8));
+        link.metric = None;
+        poses.push(link);
+        let averaged = averaged_scales(&poses, &vec![1.0; poses.len()], &AveragingSettings::default());
+        for (k, (p, s)) in poses.iter().zip(&averaged).enumerate() {
+            let truth = (centres[p.frames.0] - centres[p.frames.1]).norm();
+            if k == turned || p.frames == (7, 8) {
+                assert_eq!(*s, None, "{:?}", p.frames);
+            } else {
+                assert!(baseline_error(p, s, truth) < 1e-4, "{:?}: {s:?}", p.frames);
+            }
+        }
+    }
+
+    /// A fit with no other fitted pose to check it against is returned as it was: nothing
+    /// averages it.
+    #[test]
+    fn a_lone_fit_is_kept_and_no_poses_give_nothing() {
+        let (_, _, poses) = walk(2, 1);
+        let averaged = averaged_scales(&poses, &[1.0], &AveragingSettings::default());
+        assert!((averaged[0].unwrap().sigma - 1.0).abs() < 1e-9);
+        assert!(averaged_scales(&[], &[], &AveragingSettings::default()).is_empty());
+    }
+}
