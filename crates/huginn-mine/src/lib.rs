@@ -825,6 +825,8 @@ struct PanoPose {
     metric: Option<(Vector3<f64>, f64, ScaleSource)>,
     /// Unit direction of the translation; `None` if the directions cancel out.
     direction: Option<Vector3<f64>>,
+    /// The agreeing view pairs' total μ: how much the rotation rests on.
+    weight: f64,
 }
 
 /// A view pair's rotation between the panoramas: `P_b·R·P_aᵀ`.
@@ -860,6 +862,7 @@ fn agreeing_kept(list: &[&Kept], agreement_deg: f64) -> Vec<bool> {
 /// (`agreeing`, one per view pair, from [`agreeing_kept`]).
 fn pano_pose(list: &[&Kept], agreeing: &[bool]) -> PanoPose {
     let mut q_sum = nalgebra::Vector4::zeros();
+    let mut weight = 0.0;
     let mut reference: Option<UnitQuaternion<f64>> = None;
     let (mut t_sum, mut t_weight, mut sigma_sum) = (Vector3::zeros(), 0.0, 0.0);
     let mut direction_sum = Vector3::zeros();
@@ -879,6 +882,7 @@ fn pano_pose(list: &[&Kept], agreeing: &[bool]) -> PanoPose {
         };
         let w = k.estimate.confidence.max(1e-9);
         q_sum += q.coords * w;
+        weight += w;
         if let Some(t) = pose.translation.and_then(|t| t.try_normalize(0.0)) {
             direction_sum += (pb * t) * w;
         }
@@ -894,6 +898,7 @@ fn pano_pose(list: &[&Kept], agreeing: &[bool]) -> PanoPose {
         rotation: mean.to_rotation_matrix(),
         metric: (t_weight > 0.0).then(|| (t_sum / t_weight, sigma_sum / t_weight, source)),
         direction: direction_sum.try_normalize(1e-12),
+        weight,
     }
 }
 
@@ -937,8 +942,10 @@ fn graph_scales(kept: &mut Vec<Kept>, config: &MineConfig, summary: &mut Summary
     let mut members = Vec::new();
     for (&frames, list) in &by_frames {
         let view_pairs: Vec<&Kept> = list.iter().map(|&n| &kept[n]).collect();
-        let agreeing = agreeing_kept(&view_pairs, config.frame_pose_agreement_deg);
-        let pose = pano_pose(&view_pairs, &agreeing);
+        let pose = pano_pose(
+            &view_pairs,
+            &agreeing_kept(&view_pairs, config.frame_pose_agreement_deg),
+        );
         let (translation, metric) = match (pose.metric, pose.direction) {
             (Some((t, _, ScaleSource::DepthModel)), _) => (t, Some(CoreScaleSource::DepthModel)),
             (Some((t, _, ScaleSource::CameraHeight)), _) => (t, Some(CoreScaleSource::CameraHeight)),
@@ -952,16 +959,7 @@ fn graph_scales(kept: &mut Vec<Kept>, config: &MineConfig, summary: &mut Summary
             translation,
             metric,
         });
-        // The agreeing view pairs' μ: how much the frame pair's rotation rests on.
-        weights.push(
-            view_pairs
-                .iter()
-                .zip(&agreeing)
-                .filter(|(_, a)| **a)
-                .map(|(k, _)| k.estimate.confidence.max(1e-9))
-                .sum::<f64>()
-                .max(1e-9),
-        );
+        weights.push(pose.weight.max(1e-9));
         members.push(list.clone());
     }
     let averaged = if config.average_scale.enabled {
