@@ -104,7 +104,7 @@ pub fn averaged_scales(
     let consistent: Vec<bool> = poses
         .iter()
         .zip(&edges)
-        .map(|(p, &(a, b))| angle_between(&(world[b].inverse() * world[a]), &p.rotation) <= max_rotation)
+        .map(|(p, &edge)| rotation_residual(&world, edge, p) <= max_rotation)
         .collect();
     let fitted = |k: usize| consistent[k] && poses[k].metric.is_some() && poses[k].translation_length().is_some();
     // Metric components: frames the consistent fitted poses connect.
@@ -212,7 +212,7 @@ fn averaged_rotations(
         let mut sums = vec![Matrix3::<f64>::zeros(); frame_count];
         for (k, p) in poses.iter().enumerate() {
             let (a, b) = edges[k];
-            let residual = angle_between(&(world[b].inverse() * world[a]), &p.rotation);
+            let residual = rotation_residual(&world, (a, b), p);
             if iteration >= ROTATION_ITERATIONS / 2 && residual > max_rotation {
                 continue;
             }
@@ -227,6 +227,11 @@ fn averaged_rotations(
             .collect();
     }
     world
+}
+
+/// How far a pose's rotation is from what the frames' `W` say of it (`W_bᵀ·W_a`), radians.
+fn rotation_residual(world: &[Rotation3<f64>], (a, b): (usize, usize), pose: &FramePose) -> f64 {
+    angle_between(&(world[b].inverse() * world[a]), &pose.rotation)
 }
 
 /// What pose `x_b = R·x_a + t` between frames a and b says of the other frame's `W`, given
@@ -311,9 +316,8 @@ fn averaged_positions(
         normal.push_matrix(0, 0, &(Matrix3::<f64>::identity() * anchor.max(1e-9)));
         let factor = CscCholesky::factor(&CscMatrix::from(&normal)).ok()?;
         centres = factor.solve(&rhs);
-        let centre = |i: usize| Vector3::new(centres[(3 * i, 0)], centres[(3 * i + 1, 0)], centres[(3 * i + 2, 0)]);
         for (&(a, b, v, info), w) in measurements.iter().zip(huber.iter_mut()) {
-            let r = centre(a) - centre(b) - v;
+            let r = centre_of(&centres, a) - centre_of(&centres, b) - v;
             let normalised = r.dot(&(info * r)).max(0.0).sqrt();
             *w = if normalised <= HUBER { 1.0 } else { HUBER / normalised };
         }
@@ -322,14 +326,14 @@ fn averaged_positions(
         nodes
             .iter()
             .enumerate()
-            .map(|(i, &f)| {
-                (
-                    f,
-                    Vector3::new(centres[(3 * i, 0)], centres[(3 * i + 1, 0)], centres[(3 * i + 2, 0)]),
-                )
-            })
+            .map(|(i, &f)| (f, centre_of(&centres, i)))
             .collect(),
     )
+}
+
+/// Node `i`'s centre in the stacked solution vector.
+fn centre_of(centres: &DMatrix<f64>, i: usize) -> Vector3<f64> {
+    Vector3::new(centres[(3 * i, 0)], centres[(3 * i + 1, 0)], centres[(3 * i + 2, 0)])
 }
 
 /// Disjoint sets over `0..n`, with path halving.
