@@ -19,10 +19,23 @@
 //!    normal equations are sparse (frames link only to the frames of their window) and solved
 //!    by a sparse Cholesky factorisation, so memory grows with the poses, not with the square
 //!    of the frames.
-//! 3. **Baselines.** Every consistent pose whose two frames the fitted poses connect (a
-//!    *metric component*) takes the length of `c_a − c_b` along its own direction, where that
-//!    direction is within `max_direction_deg` of `c_a − c_b`. Poses between components, or in
-//!    none, get nothing: no metric path fixes their length.
+//! 3. **Frames outside the component.** A frame that no fitted pose links to a larger
+//!    component (on the synthetic loops a floor fit is rare: frames 3 and 4 of loop:5 had
+//!    none, and those of loop:7 were fitted only to each other) is placed from the directions
+//!    alone: the consistent poses between it and the component's placed frames are rays from
+//!    those frames' centres, and their nearest point (weighted least squares on the rays'
+//!    perpendicular distances) is its centre. Components are taken largest first, and a pose
+//!    is given the baseline of the first that places both its frames (a fit among the placed
+//!    frames is then checked against the larger component, not kept). It needs `min_placing_rays` rays that agree
+//!    within `max_direction_deg` (the worst is dropped until they do) and spread over at least
+//!    `min_ray_spread_deg`, so that rays nearly parallel along a straight walk place nothing.
+//!    The component's centres are fixed by then, so directions cannot shrink it (a first
+//!    prototype that put direction-only poses into the solve of step 2 collapsed the loop:
+//!    there, nothing stops all centres drawing together).
+//! 4. **Baselines.** Every consistent pose whose two frames the fitted poses connect (a
+//!    *metric component*, with the frames it placed) takes the length of `c_a − c_b` along its
+//!    own direction, where that direction is within `max_direction_deg` of `c_a − c_b`. Poses
+//!    between components, or in none, get nothing: no metric path fixes their length.
 
 use crate::consensus::angle_between;
 use crate::scale::{FramePose, ScaleSource};
@@ -48,6 +61,11 @@ pub struct AveragingSettings {
     pub max_rotation_deg: f64,
     /// Between a pose's translation direction and the averaged positions, degrees.
     pub max_direction_deg: f64,
+    /// Fewest agreeing rays that place a frame no fitted pose touches; 0 places none.
+    pub min_placing_rays: usize,
+    /// Least spread of those rays, degrees: two rays this far apart, or more rays spread at
+    /// least as widely.
+    pub min_ray_spread_deg: f64,
 }
 
 impl Default for AveragingSettings {
@@ -58,6 +76,8 @@ impl Default for AveragingSettings {
             direction_error_deg: 1.0,
             max_rotation_deg: 3.0,
             max_direction_deg: 10.0,
+            min_placing_rays: 3,
+            min_ray_spread_deg: 10.0,
         }
     }
 }
@@ -79,6 +99,10 @@ const ROTATION_ROBUST_DEG: f64 = 2.0;
 /// fitted pose's weight falls.
 const POSITION_ITERATIONS: usize = 10;
 const HUBER: f64 = 1.0;
+/// A ray towards a frame to be placed: a placed frame's centre and a unit direction.
+type Ray = (Vector3<f64>, Vector3<f64>);
+/// Placing a frame from rays: rounds of reweighting by the distance along each ray.
+const RAY_ITERATIONS: usize = 4;
 
 /// For every pose, its baseline from the whole graph of fitted poses ([module docs](self));
 /// `None` where no metric component holds both its frames, where its rotation or direction
@@ -128,15 +152,28 @@ pub fn averaged_scales(
     }
     let min_cos = settings.max_direction_deg.to_radians().cos();
     let mut out = vec![None; poses.len()];
-    for (root, members) in &component_poses {
+    // The largest components first: a frame they place is theirs (see step 3).
+    let mut order: Vec<(&usize, &Vec<usize>)> = component_poses.iter().collect();
+    order.sort_by_key(|&(root, _)| (std::cmp::Reverse(component_frames[root].len()), *root));
+    for (root, members) in order {
         let fitted_poses: Vec<usize> = members.iter().copied().filter(|&k| fitted(k)).collect();
         if fitted_poses.is_empty() {
             continue;
         }
         let nodes = &component_frames[root];
-        let Some(centres) = averaged_positions(nodes, &edges, poses, &world, &fitted_poses, settings) else {
+        let Some(mut centres) = averaged_positions(nodes, &edges, poses, &world, &fitted_poses, settings) else {
             continue;
         };
+        let placed = place_unfitted_frames(
+            &mut centres,
+            &component_frames,
+            &component,
+            &edges,
+            poses,
+            &world,
+            &consistent,
+            settings,
+        );
         let camera_height = fitted_poses
             .iter()
             .any(|&k| poses[k].metric == Some(ScaleSource::CameraHeight));
@@ -145,7 +182,10 @@ pub fn averaged_scales(
         } else {
             ScaleSource::DepthModel
         };
-        for &k in members {
+        for &k in members.iter().chain(&placed) {
+            if out[k].is_some() {
+                continue;
+            }
             let p = &poses[k];
             let (a, b) = edges[k];
             let Some(own_length) = p.translation_length() else {
@@ -163,6 +203,113 @@ pub fn averaged_scales(
         }
     }
     out
+}
+
+/// Step 3 of the [module docs](self): places each frame of a smaller component (one that no
+/// fitted pose touches is a component of its own) from its consistent poses to `centres`'
+/// frames, and adds it to `centres`. Returns the poses this adds to the component: those between a placed frame and
+/// a frame of `centres` (placed too, or there before).
+#[allow(clippy::too_many_arguments)]
+fn place_unfitted_frames(
+    centres: &mut BTreeMap<usize, Vector3<f64>>,
+    component_frames: &BTreeMap<usize, Vec<usize>>,
+    component: &[usize],
+    edges: &[(usize, usize)],
+    poses: &[FramePose],
+    world: &[Rotation3<f64>],
+    consistent: &[bool],
+    settings: &AveragingSettings,
+) -> Vec<usize> {
+    if settings.min_placing_rays == 0 {
+        return Vec::new();
+    }
+    // A frame of a smaller component (fitted to none, or only among a few frames of its own).
+    let size = centres.len();
+    let unfitted = |f: usize| !centres.contains_key(&f) && component_frames[&component[f]].len() < size;
+    // Per unfitted frame, its rays.
+    let mut rays: BTreeMap<usize, Vec<Ray>> = BTreeMap::new();
+    for (k, &(a, b)) in edges.iter().enumerate() {
+        let Some(length) = poses[k].translation_length().filter(|_| consistent[k]) else {
+            continue;
+        };
+        // c_a − c_b runs along W_b·t.
+        let along = world[b] * (poses[k].translation / length);
+        if let Some(&origin) = centres.get(&b)
+            && unfitted(a)
+        {
+            rays.entry(a).or_default().push((origin, along));
+        } else if let Some(&origin) = centres.get(&a)
+            && unfitted(b)
+        {
+            rays.entry(b).or_default().push((origin, -along));
+        }
+    }
+    let mut placed_frames = Vec::new();
+    for (frame, frame_rays) in rays {
+        if let Some(centre) = nearest_point_of_rays(&frame_rays, settings) {
+            placed_frames.push((frame, centre));
+        }
+    }
+    for &(frame, centre) in &placed_frames {
+        centres.insert(frame, centre);
+    }
+    let placed: Vec<usize> = placed_frames.iter().map(|&(f, _)| f).collect();
+    edges
+        .iter()
+        .enumerate()
+        .filter(|&(k, &(a, b))| {
+            consistent[k]
+                && (placed.contains(&a) || placed.contains(&b))
+                && centres.contains_key(&a)
+                && centres.contains_key(&b)
+        })
+        .map(|(k, _)| k)
+        .collect()
+}
+
+/// The point nearest the rays `(origin, unit direction)`, by least squares on its
+/// perpendicular distances, each weighted by the inverse square of its distance along the
+/// ray (a direction's error moves a far point further); the ray furthest off is dropped while
+/// any is more than `max_direction_deg` off. `None` with fewer than `min_placing_rays` left or
+/// rays spread too little (the normal matrix's smallest eigenvalue, per unit weight, is
+/// `(1 − cos θ) / 2` for two rays θ apart).
+fn nearest_point_of_rays(rays: &[Ray], settings: &AveragingSettings) -> Option<Vector3<f64>> {
+    let min_cos = settings.max_direction_deg.to_radians().cos();
+    let least_spread = (1.0 - settings.min_ray_spread_deg.to_radians().cos()) / 2.0;
+    let mut active: Vec<Ray> = rays.to_vec();
+    while active.len() >= settings.min_placing_rays.max(2) {
+        let mut point: Option<Vector3<f64>> = None;
+        for _ in 0..RAY_ITERATIONS {
+            let (mut normal, mut rhs, mut total) = (Matrix3::<f64>::zeros(), Vector3::<f64>::zeros(), 0.0);
+            for (origin, direction) in &active {
+                let w = point.map_or(1.0, |x| 1.0 / (x - origin).norm_squared().max(1e-6));
+                let across = Matrix3::identity() - direction * direction.transpose();
+                normal += across * w;
+                rhs += across * origin * w;
+                total += w;
+            }
+            let smallest = normal.symmetric_eigenvalues().min();
+            if smallest < least_spread * total {
+                return None;
+            }
+            point = Some(normal.cholesky()?.solve(&rhs));
+        }
+        let x = point?;
+        let cosines: Vec<f64> = active
+            .iter()
+            .map(|(origin, direction)| {
+                let to = x - origin;
+                let length = to.norm();
+                if length > 0.0 { to.dot(direction) / length } else { -1.0 }
+            })
+            .collect();
+        let (worst, &cos) = cosines.iter().enumerate().min_by(|x, y| x.1.total_cmp(y.1))?;
+        if cos >= min_cos {
+            return Some(x);
+        }
+        active.remove(worst);
+    }
+    None
 }
 
 /// Each frame's `W` (`x_world = W·x_pano`): a maximum spanning forest by weight (each tree's
@@ -429,6 +576,129 @@ mod tests {
                 prop_assert!(error < 1e-6, "{:?}: {:?}, {} off", p.frames, s, error);
                 prop_assert_eq!(s.unwrap().source, ScaleSource::CameraHeight);
             }
+        }
+    }
+
+    /// Frames on a circle, every pair posed exactly: `fitted[i]` false makes every pose
+    /// touching frame i direction-only, in an arbitrary unit.
+    fn circle(radius: f64, yaws: &[f64], units: &[f64], fitted: &[bool]) -> (Vec<Vector3<f64>>, Vec<FramePose>) {
+        let n = fitted.len();
+        let centres: Vec<Vector3<f64>> = (0..n)
+            .map(|i| {
+                let angle = std::f64::consts::TAU * i as f64 / n as f64;
+                Vector3::new(radius * angle.cos(), 0.02 * (i % 3) as f64, radius * angle.sin())
+            })
+            .collect();
+        let mut poses: Vec<FramePose> = (0..n)
+            .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
+            .map(|pair| pose(&centres, yaws, pair))
+            .collect();
+        for (k, p) in poses.iter_mut().enumerate() {
+            if !(fitted[p.frames.0] && fitted[p.frames.1]) {
+                p.translation /= units[k];
+                p.metric = None;
+            }
+        }
+        (centres, poses)
+    }
+
+    proptest! {
+        /// Frames no fitted pose touches are placed from their directions to the fitted
+        /// ones, and every pose gets its true baseline: a loop with few floor fits.
+        #[test]
+        fn frames_without_a_fit_are_placed_by_their_directions(
+            radius in 1.0f64..10.0,
+            yaws in prop::collection::vec(-3.1f64..3.1, 8),
+            units in prop::collection::vec(0.05f64..20.0, 28),
+            fitted in prop::collection::vec(any::<bool>(), 8),
+        ) {
+            prop_assume!(fitted.iter().filter(|&&f| f).count() >= 3);
+            let (centres, poses) = circle(radius, &yaws, &units, &fitted);
+            let averaged = averaged_scales(&poses, &vec![1.0; poses.len()], &AveragingSettings::default());
+            for (p, s) in poses.iter().zip(&averaged) {
+                let truth = (centres[p.frames.0] - centres[p.frames.1]).norm();
+                let error = baseline_error(p, s, truth);
+                prop_assert!(error < 1e-6, "{:?}: {:?}, {} off", p.frames, s, error);
+            }
+        }
+    }
+
+    /// Two frames fitted only to each other (a component of two, 30% long) are placed by the
+    /// larger component's directions, and their own pose is given the larger component's
+    /// baseline, not its fit.
+    #[test]
+    fn a_smaller_component_is_placed_by_the_larger() {
+        let yaws: Vec<f64> = (0..8).map(|i| -0.2 * i as f64).collect();
+        let mut fitted = vec![true; 8];
+        fitted[3] = false;
+        fitted[4] = false;
+        let (centres, mut poses) = circle(3.0, &yaws, &[2.0; 28], &fitted);
+        let pair = poses.iter().position(|p| p.frames == (3, 4)).unwrap();
+        poses[pair] = pose(&centres, &yaws, (3, 4));
+        poses[pair].translation *= 1.3;
+        let averaged = averaged_scales(&poses, &vec![1.0; poses.len()], &AveragingSettings::default());
+        for (p, s) in poses.iter().zip(&averaged) {
+            let truth = (centres[p.frames.0] - centres[p.frames.1]).norm();
+            assert!(baseline_error(p, s, truth) < 1e-6, "{:?}: {s:?}", p.frames);
+        }
+    }
+
+    /// A frame is placed only by enough rays that agree and spread: a wrong direction is
+    /// outvoted and gets nothing, two rays are too few, and rays along a straight walk are
+    /// too parallel to place anything; with placing off, unfitted frames stay unscaled.
+    #[test]
+    fn placing_needs_rays_that_agree_and_spread() {
+        let yaws: Vec<f64> = (0..8).map(|i| 0.3 * i as f64).collect();
+        let units = vec![3.0; 28];
+        let mut fitted = vec![true; 8];
+        fitted[3] = false;
+        let (centres, mut poses) = circle(4.0, &yaws, &units, &fitted);
+        let wrong = poses.iter().position(|p| p.frames == (0, 3)).unwrap();
+        poses[wrong].translation = Rotation3::from_euler_angles(0.0, 0.5, 0.0) * poses[wrong].translation;
+        let settings = AveragingSettings::default();
+        let averaged = averaged_scales(&poses, &vec![1.0; poses.len()], &settings);
+        for (k, (p, s)) in poses.iter().zip(&averaged).enumerate() {
+            if k == wrong {
+                assert_eq!(*s, None);
+            } else {
+                let truth = (centres[p.frames.0] - centres[p.frames.1]).norm();
+                assert!(baseline_error(p, s, truth) < 1e-6, "{:?}: {s:?}", p.frames);
+            }
+        }
+        let touches_3 = |p: &FramePose| p.frames.0 == 3 || p.frames.1 == 3;
+        // Only two fitted frames see frame 3.
+        let few: Vec<FramePose> = poses
+            .iter()
+            .filter(|p| !touches_3(p) || p.frames == (1, 3) || p.frames == (2, 3))
+            .cloned()
+            .collect();
+        let averaged = averaged_scales(&few, &vec![1.0; few.len()], &settings);
+        for (p, s) in few.iter().zip(&averaged) {
+            assert_eq!(s.is_some(), !touches_3(p), "{:?}", p.frames);
+        }
+        let off = AveragingSettings {
+            min_placing_rays: 0,
+            ..settings
+        };
+        let averaged = averaged_scales(&poses, &vec![1.0; poses.len()], &off);
+        for (p, s) in poses.iter().zip(&averaged) {
+            assert_eq!(s.is_some(), !touches_3(p), "{:?}", p.frames);
+        }
+        // A straight walk: frame 3's rays from frames 0, 1, 2, 4, 5 all lie along the walk.
+        let line: Vec<Vector3<f64>> = (0..6).map(|i| Vector3::new(1.5 * i as f64, 0.0, 0.0)).collect();
+        let poses: Vec<FramePose> = (0..6)
+            .flat_map(|a| (a + 1..6).map(move |b| (a, b)))
+            .map(|pair| {
+                let mut p = pose(&line, &yaws, pair);
+                if pair.0 == 3 || pair.1 == 3 {
+                    p.metric = None;
+                }
+                p
+            })
+            .collect();
+        let averaged = averaged_scales(&poses, &vec![1.0; poses.len()], &settings);
+        for (p, s) in poses.iter().zip(&averaged) {
+            assert_eq!(s.is_some(), !touches_3(p), "{:?}", p.frames);
         }
     }
 

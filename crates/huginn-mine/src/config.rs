@@ -173,6 +173,11 @@ pub struct AverageScaleConfig {
     pub max_rotation_deg: f64,
     /// Most angle between a frame pair's translation and the averaged positions, degrees.
     pub max_direction_deg: f64,
+    /// Fewest agreeing translation directions that place a frame no floor fit touches (0:
+    /// such frames stay unplaced, and their frame pairs unscaled); 2 or more.
+    pub min_placing_rays: usize,
+    /// Least spread of those directions, degrees.
+    pub min_ray_spread_deg: f64,
 }
 
 impl Default for AverageScaleConfig {
@@ -185,6 +190,8 @@ impl Default for AverageScaleConfig {
             direction_error_deg: s.direction_error_deg,
             max_rotation_deg: s.max_rotation_deg,
             max_direction_deg: s.max_direction_deg,
+            min_placing_rays: s.min_placing_rays,
+            min_ray_spread_deg: s.min_ray_spread_deg,
         }
     }
 }
@@ -197,6 +204,8 @@ impl AverageScaleConfig {
             direction_error_deg: self.direction_error_deg,
             max_rotation_deg: self.max_rotation_deg,
             max_direction_deg: self.max_direction_deg,
+            min_placing_rays: self.min_placing_rays,
+            min_ray_spread_deg: self.min_ray_spread_deg,
         }
     }
 }
@@ -418,6 +427,15 @@ impl MineConfig {
         if let Some(m) = agreement_error("average_scale", a.max_rotation_deg, a.max_direction_deg) {
             return bad(m);
         }
+        if a.min_placing_rays == 1 {
+            return bad("average_scale.min_placing_rays 1 must be 0 (place none) or at least 2: one direction places a frame anywhere along it".to_owned());
+        }
+        if !(a.min_ray_spread_deg.is_finite() && a.min_ray_spread_deg > 0.0 && a.min_ray_spread_deg < 90.0) {
+            return bad(format!(
+                "average_scale.min_ray_spread_deg {} must be above 0 and below 90",
+                a.min_ray_spread_deg
+            ));
+        }
         if self.working_width < 256 || !self.working_width.is_multiple_of(2) {
             return bad(format!("working_width {} must be even and ≥ 256", self.working_width));
         }
@@ -547,6 +565,14 @@ mod tests {
             (
                 "[average_scale]\nmax_direction_deg = 90",
                 "average_scale.max_direction_deg 90",
+            ),
+            (
+                "[average_scale]\nmin_placing_rays = 1",
+                "average_scale.min_placing_rays 1",
+            ),
+            (
+                "[average_scale]\nmin_ray_spread_deg = 0",
+                "average_scale.min_ray_spread_deg 0",
             ),
         ] {
             std::fs::write(&path, text).unwrap();
