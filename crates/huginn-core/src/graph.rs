@@ -26,9 +26,10 @@
 //!    those frames' centres, and their nearest point (weighted least squares on the rays'
 //!    perpendicular distances) is its centre. Components are taken largest first, and a pose
 //!    is given the baseline of the first that places both its frames (a fit among the placed
-//!    frames is then checked against the larger component, not kept). It needs `min_placing_rays` rays that agree
-//!    within `max_direction_deg` (the worst is dropped until they do) and spread over at least
-//!    `min_ray_spread_deg`, so that rays nearly parallel along a straight walk place nothing.
+//!    frames is then checked against the larger component, not kept). It needs
+//!    `min_placing_rays` rays that agree within `max_direction_deg` (the worst is dropped
+//!    until they do) and spread over at least `min_ray_spread_deg`, so that rays nearly
+//!    parallel along a straight walk place nothing.
 //!    The component's centres are fixed by then, so directions cannot shrink it (a first
 //!    prototype that put direction-only poses into the solve of step 2 collapsed the loop:
 //!    there, nothing stops all centres drawing together).
@@ -42,7 +43,7 @@ use crate::scale::{FramePose, ScaleSource};
 use nalgebra::{DMatrix, Matrix3, Rotation3, Vector3};
 use nalgebra_sparse::{CooMatrix, CscMatrix, factorization::CscCholesky};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 /// The error model of the fitted poses and the agreement a pose needs to be given a baseline.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -61,7 +62,8 @@ pub struct AveragingSettings {
     pub max_rotation_deg: f64,
     /// Between a pose's translation direction and the averaged positions, degrees.
     pub max_direction_deg: f64,
-    /// Fewest agreeing rays that place a frame no fitted pose touches; 0 places none.
+    /// Fewest agreeing rays that place a frame no fitted pose links to a larger component;
+    /// 0 places none.
     pub min_placing_rays: usize,
     /// Least spread of those rays, degrees: two rays this far apart, or more rays spread at
     /// least as widely.
@@ -151,6 +153,7 @@ pub fn averaged_scales(
         }
     }
     let min_cos = settings.max_direction_deg.to_radians().cos();
+    let component_size: Vec<usize> = component.iter().map(|root| component_frames[root].len()).collect();
     let mut out = vec![None; poses.len()];
     // The largest components first: a frame they place is theirs (see step 3).
     let mut order: Vec<(&usize, &Vec<usize>)> = component_poses.iter().collect();
@@ -166,8 +169,7 @@ pub fn averaged_scales(
         };
         let placed = place_unfitted_frames(
             &mut centres,
-            &component_frames,
-            &component,
+            &component_size,
             &edges,
             poses,
             &world,
@@ -206,14 +208,13 @@ pub fn averaged_scales(
 }
 
 /// Step 3 of the [module docs](self): places each frame of a smaller component (one that no
-/// fitted pose touches is a component of its own) from its consistent poses to `centres`'
-/// frames, and adds it to `centres`. Returns the poses this adds to the component: those between a placed frame and
-/// a frame of `centres` (placed too, or there before).
-#[allow(clippy::too_many_arguments)]
+/// fitted pose touches is a component of its own; `component_size` is per frame) from its
+/// consistent poses to `centres`' frames, and adds it to `centres`. Returns the poses this
+/// adds to the component: those between a placed frame and a frame of `centres` (placed too,
+/// or there before).
 fn place_unfitted_frames(
     centres: &mut BTreeMap<usize, Vector3<f64>>,
-    component_frames: &BTreeMap<usize, Vec<usize>>,
-    component: &[usize],
+    component_size: &[usize],
     edges: &[(usize, usize)],
     poses: &[FramePose],
     world: &[Rotation3<f64>],
@@ -225,7 +226,7 @@ fn place_unfitted_frames(
     }
     // A frame of a smaller component (fitted to none, or only among a few frames of its own).
     let size = centres.len();
-    let unfitted = |f: usize| !centres.contains_key(&f) && component_frames[&component[f]].len() < size;
+    let unfitted = |f: usize| !centres.contains_key(&f) && component_size[f] < size;
     // Per unfitted frame, its rays.
     let mut rays: BTreeMap<usize, Vec<Ray>> = BTreeMap::new();
     for (k, &(a, b)) in edges.iter().enumerate() {
@@ -253,7 +254,7 @@ fn place_unfitted_frames(
     for &(frame, centre) in &placed_frames {
         centres.insert(frame, centre);
     }
-    let placed: Vec<usize> = placed_frames.iter().map(|&(f, _)| f).collect();
+    let placed: BTreeSet<usize> = placed_frames.iter().map(|&(f, _)| f).collect();
     edges
         .iter()
         .enumerate()

@@ -173,8 +173,9 @@ pub struct AverageScaleConfig {
     pub max_rotation_deg: f64,
     /// Most angle between a frame pair's translation and the averaged positions, degrees.
     pub max_direction_deg: f64,
-    /// Fewest agreeing translation directions that place a frame no floor fit touches (0:
-    /// such frames stay unplaced, and their frame pairs unscaled); 2 or more.
+    /// Fewest agreeing translation directions that place a frame no floor fit links to the
+    /// larger metric component (0: such frames stay unplaced, and their frame pairs keep
+    /// what they had); 2 or more.
     pub min_placing_rays: usize,
     /// Least spread of those directions, degrees.
     pub min_ray_spread_deg: f64,
