@@ -15,8 +15,12 @@
 //! 2. **Positions.** `c_a − c_b = W_b·t` for every fitted pose: linear least squares over the
 //!    frames' centres, each fitted translation weighted by its expected error (a share of its
 //!    length along it, by where its scale came from, and `direction_error_deg` across it),
-//!    with Huber reweighting so that a fit far from the others' consensus counts less. The
-//!    normal equations are sparse (frames link only to the frames of their window) and solved
+//!    with Huber reweighting so that a fit far from the others' consensus counts less. A fit
+//!    whose length still stays more than `max_length_residual` of its expected errors from
+//!    the solved centres is then left out, the worst first, and the rest solved again (never
+//!    the last fit that links a frame): in a short cycle, Huber's rule alone lets one fit far
+//!    off drag the others with it. A fit left out is given the solved baseline, as any
+//!    unfitted pose is. The normal equations are sparse (frames link only to the frames of their window) and solved
 //!    by a sparse Cholesky factorisation, so memory grows with the poses, not with the square
 //!    of the frames.
 //! 3. **Frames outside the component.** A frame that no fitted pose links to a larger
@@ -62,6 +66,10 @@ pub struct AveragingSettings {
     pub max_rotation_deg: f64,
     /// Between a pose's translation direction and the averaged positions, degrees.
     pub max_direction_deg: f64,
+    /// A fitted baseline further than this many of its expected errors (along it) from the
+    /// averaged positions is left out of them, the worst first, and the rest solved again;
+    /// 0 keeps every fit (Huber reweighting alone).
+    pub max_length_residual: f64,
     /// Fewest agreeing rays that place a frame no fitted pose links to a larger component;
     /// 0 places none.
     pub min_placing_rays: usize,
@@ -78,6 +86,7 @@ impl Default for AveragingSettings {
             direction_error_deg: 1.0,
             max_rotation_deg: 3.0,
             max_direction_deg: 10.0,
+            max_length_residual: 3.0,
             min_placing_rays: 3,
             min_ray_spread_deg: 10.0,
         }
@@ -101,6 +110,11 @@ const ROTATION_ROBUST_DEG: f64 = 2.0;
 /// fitted pose's weight falls.
 const POSITION_ITERATIONS: usize = 10;
 const HUBER: f64 = 1.0;
+/// Each placed frame's centre.
+type Centres = BTreeMap<usize, Vector3<f64>>;
+/// A fitted pose in a component's solve: its two frames (local indices), its world vector
+/// `c_a − c_b` and its information matrix.
+type Fit = (usize, usize, Vector3<f64>, Matrix3<f64>);
 /// A ray towards a frame to be placed: a placed frame's centre and a unit direction.
 type Ray = (Vector3<f64>, Vector3<f64>);
 /// Placing a frame from rays: rounds of reweighting by the distance along each ray.
@@ -116,6 +130,22 @@ pub fn averaged_scales(
     weights: &[f64],
     settings: &AveragingSettings,
 ) -> Vec<Option<AveragedScale>> {
+    averaged_graph(poses, weights, settings).scales
+}
+
+/// What [`averaged_graph`] found: each pose's baseline, and what it did to find them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AveragedGraph {
+    /// One per pose, as [`averaged_scales`] returns them.
+    pub scales: Vec<Option<AveragedScale>>,
+    /// The fitted poses (indices) left out of the positions for a length far off the others'.
+    pub fits_left_out: Vec<usize>,
+    /// Frames that no fit linked to their metric component, placed by their directions.
+    pub frames_placed: usize,
+}
+
+/// [`averaged_scales`], with what the averaging left out and placed, for a run's summary.
+pub fn averaged_graph(poses: &[FramePose], weights: &[f64], settings: &AveragingSettings) -> AveragedGraph {
     assert_eq!(poses.len(), weights.len(), "one weight per pose");
     let frames: Vec<usize> = {
         let mut f: Vec<usize> = poses.iter().flat_map(|p| [p.frames.0, p.frames.1]).collect();
@@ -155,6 +185,7 @@ pub fn averaged_scales(
     let min_cos = settings.max_direction_deg.to_radians().cos();
     let component_size: Vec<usize> = component.iter().map(|root| component_frames[root].len()).collect();
     let mut out = vec![None; poses.len()];
+    let (mut fits_left_out, mut placed_frames) = (Vec::new(), BTreeSet::<usize>::new());
     // The largest components first: a frame they place is theirs (see step 3).
     let mut order: Vec<(&usize, &Vec<usize>)> = component_poses.iter().collect();
     order.sort_by_key(|&(root, _)| (std::cmp::Reverse(component_frames[root].len()), *root));
@@ -164,9 +195,11 @@ pub fn averaged_scales(
             continue;
         }
         let nodes = &component_frames[root];
-        let Some(mut centres) = averaged_positions(nodes, &edges, poses, &world, &fitted_poses, settings) else {
+        let Some((mut centres, left_out)) = averaged_positions(nodes, &edges, poses, &world, &fitted_poses, settings)
+        else {
             continue;
         };
+        fits_left_out.extend(left_out);
         let placed = place_unfitted_frames(
             &mut centres,
             &component_size,
@@ -176,6 +209,7 @@ pub fn averaged_scales(
             &consistent,
             settings,
         );
+        placed_frames.extend(centres.keys().filter(|f| component[**f] != *root));
         let camera_height = fitted_poses
             .iter()
             .any(|&k| poses[k].metric == Some(ScaleSource::CameraHeight));
@@ -204,7 +238,11 @@ pub fn averaged_scales(
             }
         }
     }
-    out
+    AveragedGraph {
+        scales: out,
+        fits_left_out,
+        frames_placed: placed_frames.len(),
+    }
 }
 
 /// Step 3 of the [module docs](self): places each frame of a smaller component (one that no
@@ -213,7 +251,7 @@ pub fn averaged_scales(
 /// adds to the component: those between a placed frame and a frame of `centres` (placed too,
 /// or there before).
 fn place_unfitted_frames(
-    centres: &mut BTreeMap<usize, Vector3<f64>>,
+    centres: &mut Centres,
     component_size: &[usize],
     edges: &[(usize, usize)],
     poses: &[FramePose],
@@ -409,8 +447,9 @@ fn nearest_rotation(m: &Matrix3<f64>) -> Option<Rotation3<f64>> {
 }
 
 /// The centres of one metric component's frames (`nodes`, indices), by Huber-reweighted
-/// least squares over its fitted poses; the first frame's centre is held near the origin
-/// (only differences are read). `None` if the factorisation fails.
+/// least squares over its fitted poses, those far off left out one at a time (step 2 of the
+/// [module docs](self)); the first frame's centre is held near the origin (only differences
+/// are read). `None` if a factorisation fails.
 fn averaged_positions(
     nodes: &[usize],
     edges: &[(usize, usize)],
@@ -418,12 +457,12 @@ fn averaged_positions(
     world: &[Rotation3<f64>],
     fitted_poses: &[usize],
     settings: &AveragingSettings,
-) -> Option<BTreeMap<usize, Vector3<f64>>> {
+) -> Option<(Centres, Vec<usize>)> {
     let local: BTreeMap<usize, usize> = nodes.iter().enumerate().map(|(i, &f)| (f, i)).collect();
     let size = 3 * nodes.len();
     // Each fitted pose: its world vector c_a − c_b and its information matrix (without the
     // Huber weight).
-    let measurements: Vec<(usize, usize, Vector3<f64>, Matrix3<f64>)> = fitted_poses
+    let measurements: Vec<Fit> = fitted_poses
         .iter()
         .map(|&k| {
             let (a, b) = edges[k];
@@ -431,22 +470,103 @@ fn averaged_positions(
             let s = v.norm();
             let u = v / s;
             let along = u * u.transpose();
-            let length_error = match poses[k].metric {
-                Some(ScaleSource::DepthModel) => settings.depth_model_length_error,
-                _ => settings.camera_height_length_error,
-            };
-            let info = along / (length_error * s).powi(2)
+            let info = along / (length_error(&poses[k], settings) * s).powi(2)
                 + (Matrix3::identity() - along) / (settings.direction_error_deg.to_radians() * s).powi(2);
             (local[&a], local[&b], v, info)
         })
         .collect();
-    let mut huber = vec![1.0; measurements.len()];
-    let mut centres = DMatrix::<f64>::zeros(size, 1);
-    for _ in 0..POSITION_ITERATIONS {
+    // Fits left out: a fit whose length stays far from the others' consensus is dropped, the
+    // worst first, and the rest solved again (Huber alone still lets one bad fit in a short
+    // cycle drag its neighbours: on loop:11, a floor fitted 71% short pulled a good fit 57%).
+    let mut left_out = vec![false; measurements.len()];
+    loop {
+        // Plain least squares decides (Huber's weights would let the fit far off discount the
+        // good ones that contradict it); Huber's reweighting solves the fits left in.
+        let (centres, factor, weights) = huber_solve(size, &measurements, &left_out, 1)?;
+        // Each fit against what the others alone say of its baseline (its leave-one-out
+        // residual, from the solve's covariance): the residual to the solve itself would let a
+        // fit too short, and so claiming to be precise, outweigh the longer ones it contradicts.
+        let length_residual = |m: usize| {
+            let (a, b, v, info) = measurements[m];
+            let mut selector = DMatrix::<f64>::zeros(size, 3);
+            for r in 0..3 {
+                selector[(3 * a + r, r)] = 1.0;
+                selector[(3 * b + r, r)] = -1.0;
+            }
+            let x = factor.solve(&selector);
+            let covariance = Matrix3::from_fn(|r, c| x[(3 * a + r, c)] - x[(3 * b + r, c)]);
+            let (Some(solved_information), Some(own_covariance)) = (covariance.try_inverse(), info.try_inverse())
+            else {
+                return 0.0;
+            };
+            // What the other fits know of c_a − c_b; none (a bridge): nothing checks this fit.
+            let others = solved_information - info * weights[m];
+            let Some(others_covariance) = others.cholesky().map(|c| c.inverse()) else {
+                return 0.0;
+            };
+            let solved = centre_of(&centres, a) - centre_of(&centres, b);
+            let others_say = others_covariance * (solved_information * solved - info * weights[m] * v);
+            let u = v / v.norm();
+            let spread = u.dot(&((others_covariance + own_covariance) * u)).max(1e-300).sqrt();
+            u.dot(&(others_say - v)).abs() / spread
+        };
+        let mut worst: Vec<(f64, usize)> = (0..measurements.len())
+            .filter(|&m| !left_out[m])
+            .map(|m| (length_residual(m), m))
+            .filter(|&(r, _)| settings.max_length_residual > 0.0 && r > settings.max_length_residual)
+            .collect();
+        worst.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
+        // Never the last link of a frame: it would leave the component's centres unfixed.
+        let droppable = worst.into_iter().map(|(_, m)| m).find(|&m| {
+            let mut joined = UnionFind::new(nodes.len());
+            let mut parts = nodes.len();
+            for (n, &(a, b, _, _)) in measurements.iter().enumerate() {
+                if n != m && !left_out[n] && joined.union(a, b) {
+                    parts -= 1;
+                }
+            }
+            parts == 1
+        });
+        match droppable {
+            Some(m) => left_out[m] = true,
+            None => {
+                let (centres, _, _) = huber_solve(size, &measurements, &left_out, POSITION_ITERATIONS)?;
+                let solved = nodes
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &f)| (f, centre_of(&centres, i)))
+                    .collect();
+                let dropped = (0..fitted_poses.len())
+                    .filter(|&m| left_out[m])
+                    .map(|m| fitted_poses[m]);
+                return Some((solved, dropped.collect()));
+            }
+        }
+    }
+}
+
+/// The stacked centres of one component by Huber-reweighted least squares over its fitted
+/// poses `(a, b, c_a − c_b, information)`, those `left_out` aside, in `iterations` rounds
+/// (1: plain least squares), with the last round's factorised normal matrix and weights; the
+/// first centre is held near the origin.
+/// `None` if a factorisation fails.
+fn huber_solve(
+    size: usize,
+    measurements: &[Fit],
+    left_out: &[bool],
+    iterations: usize,
+) -> Option<(DMatrix<f64>, CscCholesky<f64>, Vec<f64>)> {
+    let mut huber: Vec<f64> = left_out.iter().map(|&out| if out { 0.0 } else { 1.0 }).collect();
+    let mut solved = None;
+    let active = left_out.iter().filter(|&&out| !out).count();
+    for _ in 0..iterations {
         let mut normal = CooMatrix::new(size, size);
         let mut rhs = DMatrix::<f64>::zeros(size, 1);
         let mut anchor = 0.0;
         for (&(a, b, v, info), &w) in measurements.iter().zip(&huber) {
+            if w == 0.0 {
+                continue;
+            }
             let m = info * w;
             for (i, si) in [(a, 1.0), (b, -1.0)] {
                 for (j, sj) in [(a, 1.0), (b, -1.0)] {
@@ -460,23 +580,30 @@ fn averaged_positions(
             anchor += m.trace();
         }
         // The gauge: the first centre near the origin, as stiff as an average pose.
-        let anchor = anchor / (3.0 * measurements.len().max(1) as f64);
+        let anchor = anchor / (3.0 * active.max(1) as f64);
         normal.push_matrix(0, 0, &(Matrix3::<f64>::identity() * anchor.max(1e-9)));
         let factor = CscCholesky::factor(&CscMatrix::from(&normal)).ok()?;
-        centres = factor.solve(&rhs);
-        for (&(a, b, v, info), w) in measurements.iter().zip(huber.iter_mut()) {
+        let centres = factor.solve(&rhs);
+        let used = huber.clone();
+        for ((&(a, b, v, info), w), &out) in measurements.iter().zip(huber.iter_mut()).zip(left_out) {
+            if out {
+                continue;
+            }
             let r = centre_of(&centres, a) - centre_of(&centres, b) - v;
             let normalised = r.dot(&(info * r)).max(0.0).sqrt();
             *w = if normalised <= HUBER { 1.0 } else { HUBER / normalised };
         }
+        solved = Some((centres, factor, used));
     }
-    Some(
-        nodes
-            .iter()
-            .enumerate()
-            .map(|(i, &f)| (f, centre_of(&centres, i)))
-            .collect(),
-    )
+    solved
+}
+
+/// A fitted pose's expected relative error along its baseline, by where its scale came from.
+fn length_error(pose: &FramePose, settings: &AveragingSettings) -> f64 {
+    match pose.metric {
+        Some(ScaleSource::DepthModel) => settings.depth_model_length_error,
+        _ => settings.camera_height_length_error,
+    }
 }
 
 /// Node `i`'s centre in the stacked solution vector.
@@ -718,6 +845,38 @@ mod tests {
             assert!(error < allowed, "{:?}: {error:.4} off", p.frames);
         }
         assert!((averaged[wrong].unwrap().sigma - 1.0 / 1.7).abs() < 0.05);
+    }
+
+    /// A fit far off in a short cycle is left out, so it drags none of its neighbours: with
+    /// Huber reweighting alone (`max_length_residual` 0) the cycle's other fits give way.
+    #[test]
+    fn a_fit_far_off_in_a_short_cycle_is_left_out() {
+        let (centres, _, mut poses) = walk(6, 2);
+        let wrong = poses.iter().position(|p| p.frames == (2, 3)).unwrap();
+        poses[wrong].translation *= 0.4;
+        let errors = |settings: &AveragingSettings| {
+            let averaged = averaged_scales(&poses, &vec![1.0; poses.len()], settings);
+            let truth = |p: &FramePose| (centres[p.frames.0] - centres[p.frames.1]).norm();
+            let others = poses
+                .iter()
+                .zip(&averaged)
+                .enumerate()
+                .filter(|&(k, _)| k != wrong)
+                .map(|(_, (p, s))| baseline_error(p, s, truth(p)))
+                .fold(0.0, f64::max);
+            (
+                baseline_error(&poses[wrong], &averaged[wrong], truth(&poses[wrong])),
+                others,
+            )
+        };
+        let (wrong_error, others) = errors(&AveragingSettings::default());
+        assert!(wrong_error < 1e-6 && others < 1e-6, "{wrong_error} {others}");
+        let huber_only = AveragingSettings {
+            max_length_residual: 0.0,
+            ..AveragingSettings::default()
+        };
+        let (_, others) = errors(&huber_only);
+        assert!(others > 0.03, "{others}");
     }
 
     /// A pose whose rotation is far from what the others agree on gets nothing and moves

@@ -173,6 +173,10 @@ pub struct AverageScaleConfig {
     pub max_rotation_deg: f64,
     /// Most angle between a frame pair's translation and the averaged positions, degrees.
     pub max_direction_deg: f64,
+    /// A floor or depth fit further than this many of its expected errors from the averaged
+    /// positions is left out of them (the worst first) and given their baseline instead; 0
+    /// keeps every fit in.
+    pub max_length_residual: f64,
     /// Fewest agreeing translation directions that place a frame no floor fit links to the
     /// larger metric component (0: such frames stay unplaced, and their frame pairs keep
     /// what they had); 2 or more.
@@ -191,6 +195,7 @@ impl Default for AverageScaleConfig {
             direction_error_deg: s.direction_error_deg,
             max_rotation_deg: s.max_rotation_deg,
             max_direction_deg: s.max_direction_deg,
+            max_length_residual: s.max_length_residual,
             min_placing_rays: s.min_placing_rays,
             min_ray_spread_deg: s.min_ray_spread_deg,
         }
@@ -205,6 +210,7 @@ impl AverageScaleConfig {
             direction_error_deg: self.direction_error_deg,
             max_rotation_deg: self.max_rotation_deg,
             max_direction_deg: self.max_direction_deg,
+            max_length_residual: self.max_length_residual,
             min_placing_rays: self.min_placing_rays,
             min_ray_spread_deg: self.min_ray_spread_deg,
         }
@@ -428,6 +434,12 @@ impl MineConfig {
         if let Some(m) = agreement_error("average_scale", a.max_rotation_deg, a.max_direction_deg) {
             return bad(m);
         }
+        if !(a.max_length_residual.is_finite() && a.max_length_residual >= 0.0) {
+            return bad(format!(
+                "average_scale.max_length_residual {} must be 0 (keep every fit) or positive",
+                a.max_length_residual
+            ));
+        }
         if a.min_placing_rays == 1 {
             return bad("average_scale.min_placing_rays 1 must be 0 (place none) or at least 2: one direction places a frame anywhere along it".to_owned());
         }
@@ -566,6 +578,10 @@ mod tests {
             (
                 "[average_scale]\nmax_direction_deg = 90",
                 "average_scale.max_direction_deg 90",
+            ),
+            (
+                "[average_scale]\nmax_length_residual = -1",
+                "average_scale.max_length_residual -1",
             ),
             (
                 "[average_scale]\nmin_placing_rays = 1",

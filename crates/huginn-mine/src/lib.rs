@@ -75,6 +75,11 @@ pub struct Summary {
     /// Kept pairs whose baseline the frame graph's averaged positions set (`average_scale`),
     /// fitted and borrowed alike.
     pub averaged_scales: usize,
+    /// Frame pairs whose own scale fit the averaging left out, its length far off the
+    /// others' (they take the averaged baseline).
+    pub fits_left_out: usize,
+    /// Frames no fit linked to the rest, placed by their translation directions.
+    pub frames_placed_by_directions: usize,
     pub refined: usize,
     /// Kept pairs whose first call fell short of τ and whose refined views passed.
     pub rescued: usize,
@@ -96,8 +101,8 @@ impl std::fmt::Display for Summary {
             "{} frames, {} model calls ({} window, {} refinement, {} propagation) and {} coarse estimates, \
              {} pairs kept ({} by propagation, {} near misses rescued by refinement) over {} frame pairs, \
              {} without a metric scale ({} more borrowed one from neighbouring frame pairs; {} baselines \
-             averaged over the frame graph), {} near-duplicates dropped, {} view pairs disagreeing with \
-             their frame pair's pose",
+             averaged over the frame graph, which left out {} fits far off and placed {} frames by their \
+             directions), {} near-duplicates dropped, {} view pairs disagreeing with their frame pair's pose",
             self.frames,
             self.model_calls,
             self.window_calls,
@@ -111,6 +116,8 @@ impl std::fmt::Display for Summary {
             self.unscaled,
             self.borrowed_scales,
             self.averaged_scales,
+            self.fits_left_out,
+            self.frames_placed_by_directions,
             self.near_duplicates,
             self.disagreeing_view_pairs
         )
@@ -963,7 +970,10 @@ fn graph_scales(kept: &mut Vec<Kept>, config: &MineConfig, summary: &mut Summary
         members.push(list.clone());
     }
     let averaged = if config.average_scale.enabled {
-        huginn_core::graph::averaged_scales(&poses, &weights, &config.average_scale.settings())
+        let graph = huginn_core::graph::averaged_graph(&poses, &weights, &config.average_scale.settings());
+        summary.fits_left_out = graph.fits_left_out.len();
+        summary.frames_placed_by_directions = graph.frames_placed;
+        graph.scales
     } else {
         vec![None; poses.len()]
     };
@@ -976,6 +986,13 @@ fn graph_scales(kept: &mut Vec<Kept>, config: &MineConfig, summary: &mut Summary
     for (((pose, averaged), chained), list) in poses.iter().zip(&averaged).zip(&chained).zip(&members) {
         // The pose's translation is metric where fitted and a unit direction where not, so
         // σ times its length is the baseline in metres.
+        tracing::debug!(
+            frames = ?pose.frames,
+            fitted_m = pose.metric.map(|_| pose.translation.norm()),
+            averaged_m = averaged.map(|a| a.sigma * pose.translation.norm()),
+            chained_m = chained.map(|c| c.sigma * pose.translation.norm()),
+            "frame pair baseline"
+        );
         let (baseline_m, source, from_average) = match (averaged, chained) {
             (Some(a), _) => (a.sigma * pose.translation.norm(), a.source, true),
             (None, Some(c)) => (c.sigma * pose.translation.norm(), c.source, false),
