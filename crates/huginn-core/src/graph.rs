@@ -15,12 +15,13 @@
 //! 2. **Positions.** `c_a − c_b = W_b·t` for every fitted pose: linear least squares over the
 //!    frames' centres, each fitted translation weighted by its expected error (a share of its
 //!    length along it, by where its scale came from, and `direction_error_deg` across it),
-//!    with Huber reweighting so that a fit far from the others' consensus counts less. A fit
-//!    whose length still stays more than `max_length_residual` of its expected errors from
-//!    the solved centres is then left out, the worst first, and the rest solved again (never
-//!    the last fit that links a frame): in a short cycle, Huber's rule alone lets one fit far
-//!    off drag the others with it. A fit left out is given the solved baseline, as any
-//!    unfitted pose is. The normal equations are sparse (frames link only to the frames of their window) and solved
+//!    with Huber reweighting so that a fit far from the others' consensus counts less. First,
+//!    a fit whose length is more than `max_length_residual` expected errors from what the
+//!    other fits alone say of it (its leave-one-out residual on plain least squares) is left
+//!    out, the worst first, and the rest solved again (never the last fit that links a
+//!    frame): in a short cycle, Huber's rule alone lets one fit far off drag the others with
+//!    it. A fit left out is given the solved baseline, as any unfitted pose is. The normal
+//!    equations are sparse (frames link only to the frames of their window) and solved
 //!    by a sparse Cholesky factorisation, so memory grows with the poses, not with the square
 //!    of the frames.
 //! 3. **Frames outside the component.** A frame that no fitted pose links to a larger
@@ -66,9 +67,9 @@ pub struct AveragingSettings {
     pub max_rotation_deg: f64,
     /// Between a pose's translation direction and the averaged positions, degrees.
     pub max_direction_deg: f64,
-    /// A fitted baseline further than this many of its expected errors (along it) from the
-    /// averaged positions is left out of them, the worst first, and the rest solved again;
-    /// 0 keeps every fit (Huber reweighting alone).
+    /// A fitted baseline further than this many expected errors (along it) from what the
+    /// other fits alone say of it is left out of the positions, the worst first, and the rest
+    /// solved again; 0 keeps every fit (Huber reweighting alone).
     pub max_length_residual: f64,
     /// Fewest agreeing rays that place a frame no fitted pose links to a larger component;
     /// 0 places none.
@@ -480,6 +481,10 @@ fn averaged_positions(
     // cycle drag its neighbours: on loop:11, a floor fitted 71% short pulled a good fit 57%).
     let mut left_out = vec![false; measurements.len()];
     loop {
+        // With nothing to leave out, no fit needs its leave-one-out residual.
+        if settings.max_length_residual <= 0.0 {
+            break;
+        }
         // Plain least squares decides (Huber's weights would let the fit far off discount the
         // good ones that contradict it); Huber's reweighting solves the fits left in.
         let (centres, factor, weights) = huber_solve(size, &measurements, &left_out, 1)?;
@@ -513,7 +518,7 @@ fn averaged_positions(
         let mut worst: Vec<(f64, usize)> = (0..measurements.len())
             .filter(|&m| !left_out[m])
             .map(|m| (length_residual(m), m))
-            .filter(|&(r, _)| settings.max_length_residual > 0.0 && r > settings.max_length_residual)
+            .filter(|&(r, _)| r > settings.max_length_residual)
             .collect();
         worst.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
         // Never the last link of a frame: it would leave the component's centres unfixed.
@@ -529,20 +534,19 @@ fn averaged_positions(
         });
         match droppable {
             Some(m) => left_out[m] = true,
-            None => {
-                let (centres, _, _) = huber_solve(size, &measurements, &left_out, POSITION_ITERATIONS)?;
-                let solved = nodes
-                    .iter()
-                    .enumerate()
-                    .map(|(i, &f)| (f, centre_of(&centres, i)))
-                    .collect();
-                let dropped = (0..fitted_poses.len())
-                    .filter(|&m| left_out[m])
-                    .map(|m| fitted_poses[m]);
-                return Some((solved, dropped.collect()));
-            }
+            None => break,
         }
     }
+    let (centres, _, _) = huber_solve(size, &measurements, &left_out, POSITION_ITERATIONS)?;
+    let solved = nodes
+        .iter()
+        .enumerate()
+        .map(|(i, &f)| (f, centre_of(&centres, i)))
+        .collect();
+    let dropped = (0..fitted_poses.len())
+        .filter(|&m| left_out[m])
+        .map(|m| fitted_poses[m]);
+    Some((solved, dropped.collect()))
 }
 
 /// The stacked centres of one component by Huber-reweighted least squares over its fitted

@@ -173,9 +173,9 @@ pub struct AverageScaleConfig {
     pub max_rotation_deg: f64,
     /// Most angle between a frame pair's translation and the averaged positions, degrees.
     pub max_direction_deg: f64,
-    /// A floor or depth fit further than this many of its expected errors from the averaged
-    /// positions is left out of them (the worst first) and given their baseline instead; 0
-    /// keeps every fit in.
+    /// A floor or depth fit further than this many expected errors from what the other fits
+    /// alone say of its baseline is left out of the averaged positions (the worst first) and
+    /// given their baseline instead; 0 keeps every fit in.
     pub max_length_residual: f64,
     /// Fewest agreeing translation directions that place a frame no floor fit links to the
     /// larger metric component (0: such frames stay unplaced, and their frame pairs keep
