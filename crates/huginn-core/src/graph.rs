@@ -18,12 +18,15 @@
 //!    with Huber reweighting so that a fit far from the others' consensus counts less. First,
 //!    a fit whose length is more than `max_length_residual` expected errors from what the
 //!    other fits alone say of it (its leave-one-out residual on plain least squares) is left
-//!    out, the worst first, and the rest solved again (never the last fit that links a
-//!    frame): in a short cycle, Huber's rule alone lets one fit far off drag the others with
-//!    it. A fit left out is given the solved baseline, as any unfitted pose is. The normal
-//!    equations are sparse (frames link only to the frames of their window) and solved
-//!    by a sparse Cholesky factorisation, so memory grows with the poses, not with the square
-//!    of the frames.
+//!    out, and the rest solved again (never the last fit that links a frame): in a short
+//!    cycle, Huber's rule alone lets one fit far off drag the others with it. Each round
+//!    leaves out every such fit that is the worst of those touching its frames, so that the
+//!    rounds do not grow with the video. A fit left out is given the solved baseline, as any
+//!    unfitted pose is. The normal equations are sparse (frames link only to the frames of
+//!    their window) and solved by a sparse Cholesky factorisation, so memory grows with the
+//!    poses, not with the square of the frames; the residuals' covariances are the inverse's
+//!    entries on the factor's pattern (Takahashi's recurrence), so each round costs about
+//!    one more factorisation.
 //! 3. **Frames outside the component.** A frame that no fitted pose links to a larger
 //!    component (on the synthetic loops a floor fit is rare: frames 3 and 4 of loop:5 had
 //!    none, and those of loop:7 were fitted only to each other) is placed from the directions
@@ -68,8 +71,9 @@ pub struct AveragingSettings {
     /// Between a pose's translation direction and the averaged positions, degrees.
     pub max_direction_deg: f64,
     /// A fitted baseline further than this many expected errors (along it) from what the
-    /// other fits alone say of it is left out of the positions, the worst first, and the rest
-    /// solved again; 0 keeps every fit (Huber reweighting alone).
+    /// other fits alone say of it is left out of the positions (in each round, every one that
+    /// is the worst of those touching its frames), and the rest solved again; 0 keeps every
+    /// fit (Huber reweighting alone).
     pub max_length_residual: f64,
     /// Fewest agreeing rays that place a frame no fitted pose links to a larger component;
     /// 0 places none.
@@ -448,7 +452,7 @@ fn nearest_rotation(m: &Matrix3<f64>) -> Option<Rotation3<f64>> {
 }
 
 /// The centres of one metric component's frames (`nodes`, indices), by Huber-reweighted
-/// least squares over its fitted poses, those far off left out one at a time (step 2 of the
+/// least squares over its fitted poses, those far off left out (step 2 of the
 /// [module docs](self)); the first frame's centre is held near the origin (only differences
 /// are read). `None` if a factorisation fails.
 fn averaged_positions(
@@ -477,9 +481,15 @@ fn averaged_positions(
         })
         .collect();
     // Fits left out: a fit whose length stays far from the others' consensus is dropped, the
-    // worst first, and the rest solved again (Huber alone still lets one bad fit in a short
+    // worst of its frames' first, and the rest solved again (Huber alone still lets one bad fit in a short
     // cycle drag its neighbours: on loop:11, a floor fitted 71% short pulled a good fit 57%).
     let mut left_out = vec![false; measurements.len()];
+    // Per node, its fits: (fit, the other node).
+    let mut links: Vec<Vec<(usize, usize)>> = vec![Vec::new(); nodes.len()];
+    for (m, &(a, b, _, _)) in measurements.iter().enumerate() {
+        links[a].push((m, b));
+        links[b].push((m, a));
+    }
     loop {
         // With nothing to leave out, no fit needs its leave-one-out residual.
         if settings.max_length_residual <= 0.0 {
@@ -491,15 +501,15 @@ fn averaged_positions(
         // Each fit against what the others alone say of its baseline (its leave-one-out
         // residual, from the solve's covariance): the residual to the solve itself would let a
         // fit too short, and so claiming to be precise, outweigh the longer ones it contradicts.
+        // The covariances come from the inverse's entries on the factor's pattern, all at once
+        // (one solve per fit made the check quadratic in the frames).
+        let inverse = SelectedInverse::of(factor.l());
         let length_residual = |m: usize| {
             let (a, b, v, info) = measurements[m];
-            let mut selector = DMatrix::<f64>::zeros(size, 3);
-            for r in 0..3 {
-                selector[(3 * a + r, r)] = 1.0;
-                selector[(3 * b + r, r)] = -1.0;
-            }
-            let x = factor.solve(&selector);
-            let covariance = Matrix3::from_fn(|r, c| x[(3 * a + r, c)] - x[(3 * b + r, c)]);
+            let covariance = inverse
+                .as_ref()
+                .and_then(|z| z.difference_covariance(a, b))
+                .unwrap_or_else(|| solved_difference_covariance(&factor, size, a, b));
             let (Some(solved_information), Some(own_covariance)) = (covariance.try_inverse(), info.try_inverse())
             else {
                 return 0.0;
@@ -521,20 +531,28 @@ fn averaged_positions(
             .filter(|&(r, _)| r > settings.max_length_residual)
             .collect();
         worst.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
-        // Never the last link of a frame: it would leave the component's centres unfixed.
-        let droppable = worst.into_iter().map(|(_, m)| m).find(|&m| {
-            let mut joined = UnionFind::new(nodes.len());
-            let mut parts = nodes.len();
-            for (n, &(a, b, _, _)) in measurements.iter().enumerate() {
-                if n != m && !left_out[n] && joined.union(a, b) {
-                    parts -= 1;
+        // Every fit that is the worst of those far off touching its frames goes in this round:
+        // a fit far off drags the frames it links and their neighbours' residuals with them,
+        // not fits elsewhere, so one round for each fit left out (quadratic in the frames)
+        // judged no better. A fit sharing a frame with a worse one waits for the next round,
+        // since the worse one may be what drags it. Never the last link between its frames:
+        // it would leave the component's centres unfixed (and such a fit claims nothing).
+        let mut claimed = vec![false; nodes.len()];
+        let mut dropped_any = false;
+        for (_, m) in worst {
+            let (a, b, _, _) = measurements[m];
+            if !claimed[a] && !claimed[b] {
+                if !linked_without(&links, &left_out, m, a, b) {
+                    continue;
                 }
+                left_out[m] = true;
+                dropped_any = true;
             }
-            parts == 1
-        });
-        match droppable {
-            Some(m) => left_out[m] = true,
-            None => break,
+            claimed[a] = true;
+            claimed[b] = true;
+        }
+        if !dropped_any {
+            break;
         }
     }
     let (centres, _, _) = huber_solve(size, &measurements, &left_out, POSITION_ITERATIONS)?;
@@ -600,6 +618,101 @@ fn huber_solve(
         solved = Some((centres, factor, used));
     }
     solved
+}
+
+/// Whether nodes `a` and `b` stay linked by the fits not `left_out` without fit `skip`: a
+/// search from `a` that stops on reaching `b` (within a window's few hops, nearly always).
+fn linked_without(links: &[Vec<(usize, usize)>], left_out: &[bool], skip: usize, a: usize, b: usize) -> bool {
+    let mut seen = BTreeSet::from([a]);
+    let mut frontier = vec![a];
+    while let Some(node) = frontier.pop() {
+        for &(m, other) in &links[node] {
+            if m == skip || left_out[m] || !seen.insert(other) {
+                continue;
+            }
+            if other == b {
+                return true;
+            }
+            frontier.push(other);
+        }
+    }
+    false
+}
+
+/// The covariance of `c_a − c_b` (nodes `a`, `b`) by solving for it: the slow way, should
+/// the inverse's entries be missing from the factor's pattern.
+fn solved_difference_covariance(factor: &CscCholesky<f64>, size: usize, a: usize, b: usize) -> Matrix3<f64> {
+    let mut selector = DMatrix::<f64>::zeros(size, 3);
+    for r in 0..3 {
+        selector[(3 * a + r, r)] = 1.0;
+        selector[(3 * b + r, r)] = -1.0;
+    }
+    let x = factor.solve(&selector);
+    Matrix3::from_fn(|r, c| x[(3 * a + r, c)] - x[(3 * b + r, c)])
+}
+
+/// The entries of `P⁻¹` on the pattern of `P`'s Cholesky factor `L` (`P = L·Lᵀ`), by
+/// Takahashi's recurrence: `Z_ij = δ_ij / L_jj² − Σ_k (L_kj / L_jj)·Z_ki` over the rows
+/// `k > j` of column `j`, from the last column back. The pattern is closed under it (the rows
+/// of a column are a clique of the factor's graph), so no entry outside it is needed, and the
+/// work is the factorisation's, not one solve per entry.
+struct SelectedInverse {
+    offsets: Vec<usize>,
+    rows: Vec<usize>,
+    /// The lower triangle, on `L`'s pattern.
+    values: Vec<f64>,
+}
+
+impl SelectedInverse {
+    /// `None` if the factor is not lower triangular with its diagonal first in each column.
+    fn of(l: &CscMatrix<f64>) -> Option<Self> {
+        let (offsets, rows, factor) = (l.col_offsets().to_vec(), l.row_indices().to_vec(), l.values());
+        let mut inverse = Self {
+            values: vec![0.0; factor.len()],
+            offsets,
+            rows,
+        };
+        for j in (0..l.ncols()).rev() {
+            let (start, end) = (inverse.offsets[j], inverse.offsets[j + 1]);
+            if start == end || inverse.rows[start] != j || factor[start] <= 0.0 {
+                return None;
+            }
+            let diagonal = factor[start];
+            for p in start + 1..end {
+                let i = inverse.rows[p];
+                let mut sum = 0.0;
+                for (&k, &l_kj) in inverse.rows[start + 1..end].iter().zip(&factor[start + 1..end]) {
+                    sum += l_kj * inverse.get(k, i)?;
+                }
+                inverse.values[p] = -sum / diagonal;
+            }
+            let below: f64 = (start + 1..end).map(|q| factor[q] * inverse.values[q]).sum();
+            inverse.values[start] = 1.0 / (diagonal * diagonal) - below / diagonal;
+        }
+        Some(inverse)
+    }
+
+    /// `P⁻¹[(r, c)]` (symmetric), where the factor's pattern holds it.
+    fn get(&self, r: usize, c: usize) -> Option<f64> {
+        let (row, column) = (r.max(c), r.min(c));
+        let rows = &self.rows[self.offsets[column]..self.offsets[column + 1]];
+        rows.binary_search(&row)
+            .ok()
+            .map(|p| self.values[self.offsets[column] + p])
+    }
+
+    /// The covariance of `c_a − c_b` (nodes `a`, `b`, three unknowns each).
+    fn difference_covariance(&self, a: usize, b: usize) -> Option<Matrix3<f64>> {
+        let mut covariance = Matrix3::zeros();
+        for r in 0..3 {
+            for c in 0..3 {
+                covariance[(r, c)] = self.get(3 * a + r, 3 * a + c)? + self.get(3 * b + r, 3 * b + c)?
+                    - self.get(3 * a + r, 3 * b + c)?
+                    - self.get(3 * b + r, 3 * a + c)?;
+            }
+        }
+        Some(covariance)
+    }
 }
 
 /// A fitted pose's expected relative error along its baseline, by where its scale came from.
@@ -670,6 +783,46 @@ mod tests {
     fn baseline_error(p: &FramePose, s: &Option<AveragedScale>, truth: f64) -> f64 {
         let s = s.expect("a baseline");
         (s.sigma * p.translation.norm() - truth).abs() / truth
+    }
+
+    proptest! {
+        /// Takahashi's recurrence gives the dense inverse's entries on the factor's whole
+        /// pattern, fill included, for any sparse positive definite matrix.
+        #[test]
+        fn the_selected_inverse_is_the_inverse_on_the_factors_pattern(
+            n in 1usize..14,
+            links in prop::collection::vec((0usize..14, 0usize..14, 0.05f64..4.0), 0..40),
+            diagonal in prop::collection::vec(0.01f64..2.0, 14),
+        ) {
+            let mut sparse = CooMatrix::new(n, n);
+            let mut dense = DMatrix::<f64>::zeros(n, n);
+            let mut add = |r: usize, c: usize, x: f64| {
+                sparse.push(r, c, x);
+                dense[(r, c)] += x;
+            };
+            for (i, d) in diagonal.iter().take(n).enumerate() {
+                add(i, i, *d);
+            }
+            for &(i, j, w) in &links {
+                let (i, j) = (i % n, j % n);
+                if i != j {
+                    add(i, i, w);
+                    add(j, j, w);
+                    add(i, j, -w);
+                    add(j, i, -w);
+                }
+            }
+            let factor = CscCholesky::factor(&CscMatrix::from(&sparse)).unwrap();
+            let selected = SelectedInverse::of(factor.l()).unwrap();
+            let inverse = dense.try_inverse().unwrap();
+            let l = factor.l();
+            for c in 0..n {
+                for &r in &l.row_indices()[l.col_offsets()[c]..l.col_offsets()[c + 1]] {
+                    let (got, want) = (selected.get(r, c).unwrap(), inverse[(r, c)]);
+                    prop_assert!((got - want).abs() <= 1e-9 * (1.0 + want.abs()), "({r}, {c}): {got} against {want}");
+                }
+            }
+        }
     }
 
     proptest! {
@@ -881,6 +1034,30 @@ mod tests {
         };
         let (_, others) = errors(&huber_only);
         assert!(others > 0.03, "{others}");
+    }
+
+    /// Fits far off all over a longer walk, two of them sharing a frame, are all left out
+    /// (those apart in one round, the pair over two), and no good fit with them.
+    #[test]
+    fn fits_far_off_all_over_a_walk_are_all_left_out() {
+        let (centres, _, mut poses) = walk(30, 3);
+        let wrong: Vec<(usize, f64)> = [((3, 4), 0.4), ((12, 14), 1.7), ((20, 21), 0.5), ((21, 23), 1.8)]
+            .iter()
+            .map(|&(frames, factor)| (poses.iter().position(|p| p.frames == frames).unwrap(), factor))
+            .collect();
+        for &(k, factor) in &wrong {
+            poses[k].translation *= factor;
+        }
+        let graph = averaged_graph(&poses, &vec![1.0; poses.len()], &AveragingSettings::default());
+        let mut left_out = graph.fits_left_out.clone();
+        left_out.sort_unstable();
+        let mut expected: Vec<usize> = wrong.iter().map(|&(k, _)| k).collect();
+        expected.sort_unstable();
+        assert_eq!(left_out, expected);
+        for (p, s) in poses.iter().zip(&graph.scales) {
+            let error = baseline_error(p, s, (centres[p.frames.0] - centres[p.frames.1]).norm());
+            assert!(error < 1e-6, "{:?}: {error}", p.frames);
+        }
     }
 
     /// A pose whose rotation is far from what the others agree on gets nothing and moves

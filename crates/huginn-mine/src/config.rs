@@ -174,8 +174,8 @@ pub struct AverageScaleConfig {
     /// Most angle between a frame pair's translation and the averaged positions, degrees.
     pub max_direction_deg: f64,
     /// A floor or depth fit further than this many expected errors from what the other fits
-    /// alone say of its baseline is left out of the averaged positions (the worst first) and
-    /// given their baseline instead; 0 keeps every fit in.
+    /// alone say of its baseline is left out of the averaged positions (each round, the worst
+    /// of those touching its frames) and given their baseline instead; 0 keeps every fit in.
     pub max_length_residual: f64,
     /// Fewest agreeing translation directions that place a frame no floor fit links to the
     /// larger metric component (0: such frames stay unplaced, and their frame pairs keep
