@@ -480,9 +480,10 @@ fn averaged_positions(
             (local[&a], local[&b], v, info)
         })
         .collect();
-    // Fits left out: a fit whose length stays far from the others' consensus is dropped, the
-    // worst of its frames' first, and the rest solved again (Huber alone still lets one bad fit in a short
-    // cycle drag its neighbours: on loop:11, a floor fitted 71% short pulled a good fit 57%).
+    // Fits left out: a fit whose length stays far from the others' consensus is dropped (of
+    // those touching a frame, the worst first), and the rest solved again (Huber alone still
+    // lets one bad fit in a short cycle drag its neighbours: on loop:11, a floor fitted 71%
+    // short pulled a good fit 57%).
     let mut left_out = vec![false; measurements.len()];
     // Per node, its fits: (fit, the other node).
     let mut links: Vec<Vec<(usize, usize)>> = vec![Vec::new(); nodes.len()];
