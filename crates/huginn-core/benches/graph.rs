@@ -1,17 +1,18 @@
 //! How the frame graph's averaged baselines scale with the length of a video: a walk of N
-//! frames, each fitted to the next `WINDOW − 1` (as the miner's window fits them), every fit's
+//! frames, each fitted to the next seven (as the miner's window fits them), every fit's
 //! length a few per cent off and one in twenty far off (a floor fitted from far apart), timed
 //! with the fits far off left out (the default) and with Huber's rule alone
 //! (`max_length_residual = 0`) in the same run.
 //!
-//! `cargo bench -p huginn-core --bench graph [-- N...]` (default 50 200 800 3200).
+//! `cargo bench -p huginn-core --bench graph [-- [--window K] N...]` (default 50 200 800 3200).
 
 use huginn_core::graph::{AveragedGraph, AveragingSettings, averaged_graph};
 use huginn_core::scale::{FramePose, ScaleSource};
 use nalgebra::{Rotation3, Vector3};
 use std::time::Instant;
 
-/// Frames t < u are fitted when u − t < WINDOW.
+/// Frames t < u are fitted when u − t < window: 8 unless `--window K` says otherwise (the
+/// miner's default is 20).
 const WINDOW: usize = 8;
 
 /// A small deterministic generator (xorshift), so that every run times the same graph.
@@ -31,7 +32,7 @@ impl Noise {
 }
 
 /// A walk of `n` frames 1.2 m apart that turns as it goes, with its fitted frame poses.
-fn walk(n: usize, noise: &mut Noise) -> (Vec<Vector3<f64>>, Vec<FramePose>) {
+fn walk(n: usize, window: usize, noise: &mut Noise) -> (Vec<Vector3<f64>>, Vec<FramePose>) {
     let mut heading = 0.0f64;
     let mut centres = vec![Vector3::zeros()];
     for _ in 1..n {
@@ -43,7 +44,7 @@ fn walk(n: usize, noise: &mut Noise) -> (Vec<Vector3<f64>>, Vec<FramePose>) {
     let turn = |i: usize| Rotation3::from_euler_angles(0.0, yaws[i], 0.0);
     let mut poses = Vec::new();
     for a in 0..n {
-        for b in a + 1..n.min(a + WINDOW) {
+        for b in a + 1..n.min(a + window) {
             // A few per cent off in length, a degree or so in direction; one in twenty far off.
             let mut length = 1.0 + noise.symmetric(0.06);
             if noise.uniform() < 0.05 {
@@ -83,10 +84,23 @@ fn errors(centres: &[Vector3<f64>], poses: &[FramePose], graph: &AveragedGraph) 
 }
 
 fn main() {
-    let sizes: Vec<usize> = std::env::args()
-        .skip(1)
-        .filter_map(|a| a.parse().ok())
-        .collect::<Vec<_>>();
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let mut window = WINDOW;
+    let mut sizes = Vec::new();
+    let mut k = 0;
+    while k < args.len() {
+        if args[k] == "--window" {
+            k += 1;
+            window = args
+                .get(k)
+                .and_then(|w| w.parse().ok())
+                .filter(|&w| w >= 2)
+                .expect("--window takes a number of frames, 2 or more");
+        } else if let Ok(n) = args[k].parse::<usize>() {
+            sizes.push(n);
+        }
+        k += 1;
+    }
     let sizes = if sizes.is_empty() {
         vec![50, 200, 800, 3200]
     } else {
@@ -96,12 +110,15 @@ fn main() {
         max_length_residual: 0.0,
         ..AveragingSettings::default()
     };
-    println!("baselines' errors against the walk's truth; 'none': poses given no baseline");
+    println!(
+        "walks fitted {} frames on; baselines' errors against the walk's truth; 'none': poses given no baseline",
+        window - 1
+    );
     println!(
         "frames   fits  left out  leaving out: s  median %  p90 %  none  huber only: s  median %  p90 %  none  time ratio"
     );
     for n in sizes {
-        let (centres, poses) = walk(n, &mut Noise(0x9e37_79b9_7f4a_7c15));
+        let (centres, poses) = walk(n, window, &mut Noise(0x9e37_79b9_7f4a_7c15));
         let weights = vec![1.0; poses.len()];
         let start = Instant::now();
         let graph = averaged_graph(&poses, &weights, &AveragingSettings::default());
