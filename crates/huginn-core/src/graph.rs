@@ -657,37 +657,36 @@ fn solved_difference_covariance(factor: &CscCholesky<f64>, size: usize, a: usize
 /// `k > j` of column `j`, from the last column back. The pattern is closed under it (the rows
 /// of a column are a clique of the factor's graph), so no entry outside it is needed, and the
 /// work is the factorisation's, not one solve per entry.
-struct SelectedInverse {
-    offsets: Vec<usize>,
-    rows: Vec<usize>,
-    /// The lower triangle, on `L`'s pattern.
+struct SelectedInverse<'a> {
+    /// The factor, whose pattern the values follow.
+    factor: &'a CscMatrix<f64>,
+    /// The lower triangle of `P⁻¹`, on the factor's pattern.
     values: Vec<f64>,
 }
 
-impl SelectedInverse {
+impl<'a> SelectedInverse<'a> {
     /// `None` if the factor is not lower triangular with its diagonal first in each column.
-    fn of(l: &CscMatrix<f64>) -> Option<Self> {
-        let (offsets, rows, factor) = (l.col_offsets().to_vec(), l.row_indices().to_vec(), l.values());
+    fn of(factor: &'a CscMatrix<f64>) -> Option<Self> {
+        let (offsets, rows, l) = (factor.col_offsets(), factor.row_indices(), factor.values());
         let mut inverse = Self {
-            values: vec![0.0; factor.len()],
-            offsets,
-            rows,
+            factor,
+            values: vec![0.0; l.len()],
         };
-        for j in (0..l.ncols()).rev() {
-            let (start, end) = (inverse.offsets[j], inverse.offsets[j + 1]);
-            if start == end || inverse.rows[start] != j || factor[start] <= 0.0 {
+        for j in (0..factor.ncols()).rev() {
+            let (start, end) = (offsets[j], offsets[j + 1]);
+            if start == end || rows[start] != j || l[start] <= 0.0 {
                 return None;
             }
-            let diagonal = factor[start];
+            let diagonal = l[start];
             for p in start + 1..end {
-                let i = inverse.rows[p];
+                let i = rows[p];
                 let mut sum = 0.0;
-                for (&k, &l_kj) in inverse.rows[start + 1..end].iter().zip(&factor[start + 1..end]) {
+                for (&k, &l_kj) in rows[start + 1..end].iter().zip(&l[start + 1..end]) {
                     sum += l_kj * inverse.get(k, i)?;
                 }
                 inverse.values[p] = -sum / diagonal;
             }
-            let below: f64 = (start + 1..end).map(|q| factor[q] * inverse.values[q]).sum();
+            let below: f64 = (start + 1..end).map(|q| l[q] * inverse.values[q]).sum();
             inverse.values[start] = 1.0 / (diagonal * diagonal) - below / diagonal;
         }
         Some(inverse)
@@ -696,10 +695,9 @@ impl SelectedInverse {
     /// `P⁻¹[(r, c)]` (symmetric), where the factor's pattern holds it.
     fn get(&self, r: usize, c: usize) -> Option<f64> {
         let (row, column) = (r.max(c), r.min(c));
-        let rows = &self.rows[self.offsets[column]..self.offsets[column + 1]];
-        rows.binary_search(&row)
-            .ok()
-            .map(|p| self.values[self.offsets[column] + p])
+        let start = self.factor.col_offsets()[column];
+        let rows = &self.factor.row_indices()[start..self.factor.col_offsets()[column + 1]];
+        rows.binary_search(&row).ok().map(|p| self.values[start + p])
     }
 
     /// The covariance of `c_a − c_b` (nodes `a`, `b`, three unknowns each).
