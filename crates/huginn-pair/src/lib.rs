@@ -9,10 +9,12 @@
 //! * [`dust3r::Dust3r`]: Dust3R through ONNX Runtime, either public ONNX signature.
 //! * [`depth::DepthAnything`]: Depth Anything V2 metric depth, a [`DepthModel`].
 //! * [`spec`]: parsing `--model` / `--depth` specifications into loaded models.
+//! * [`matching`]: mutual ratio-test matching of SIFT descriptors, from one matrix product.
 
 mod cv;
 pub mod depth;
 pub mod dust3r;
+pub mod matching;
 pub mod model;
 pub mod onnx;
 pub mod pointmap;

@@ -23,7 +23,7 @@ use huginn_core::scale::DepthSample;
 use nalgebra::{Rotation3, Vector3};
 use opencv::calib3d;
 use opencv::core::{self, Mat, Vector};
-use opencv::features2d::{self, BFMatcher, SIFT};
+use opencv::features2d::SIFT;
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -115,7 +115,7 @@ impl SiftEstimator {
         let mut evidence = BTreeMap::new();
         evidence.insert("keypoints_a", fa.points.len() as f64);
         evidence.insert("keypoints_b", fb.points.len() as f64);
-        let mut matches = mutual_matches(fa, fb, s.ratio)?;
+        let mut matches = crate::matching::mutual_matches(&fa.descriptors, &fb.descriptors, s.ratio);
         evidence.insert("matches", matches.len() as f64);
         let mut estimate = PairEstimate {
             pose: None,
@@ -397,40 +397,6 @@ fn detect(view: &View, features: i32) -> Result<Features, PairError> {
     Ok(Features { points, descriptors })
 }
 
-/// For each query descriptor, the index of its best train match when it passes the ratio test.
-fn ratio_matches(query: &Features, train: &Features, ratio: f32) -> Result<Vec<Option<usize>>, PairError> {
-    let q = Mat::new_rows_cols_with_data(query.points.len() as i32, 128, &query.descriptors)?;
-    let t = Mat::new_rows_cols_with_data(train.points.len() as i32, 128, &train.descriptors)?;
-    let mut matcher = BFMatcher::create(core::NORM_L2, false)?;
-    let mut knn = Vector::<Vector<core::DMatch>>::new();
-    features2d::DescriptorMatcherTraitConst::knn_train_match(&matcher, &q, &t, &mut knn, 2, &core::no_array(), false)?;
-    let _ = &mut matcher;
-    Ok(knn
-        .iter()
-        .map(|m| {
-            if m.len() < 2 {
-                return None;
-            }
-            let (best, second) = (m.get(0).ok()?, m.get(1).ok()?);
-            (best.distance < ratio * second.distance).then_some(best.train_idx as usize)
-        })
-        .collect())
-}
-
-/// Matches that pass the ratio test both ways and pick each other.
-fn mutual_matches(a: &Features, b: &Features, ratio: f32) -> Result<Vec<(usize, usize)>, PairError> {
-    if a.points.len() < 2 || b.points.len() < 2 {
-        return Ok(Vec::new());
-    }
-    let forward = ratio_matches(a, b, ratio)?;
-    let backward = ratio_matches(b, a, ratio)?;
-    Ok(forward
-        .iter()
-        .enumerate()
-        .filter_map(|(i, j)| j.filter(|j| backward[*j] == Some(i)).map(|j| (i, j)))
-        .collect())
-}
-
 struct RotationFit {
     rotation: Rotation3<f64>,
     inliers: usize,
@@ -679,7 +645,7 @@ mod tests {
                 fb.descriptors.extend(noisy(&mut rng));
             }
         }
-        let plain = mutual_matches(&fa, &fb, 0.85).unwrap();
+        let plain = crate::matching::mutual_matches(&fa.descriptors, &fb.descriptors, 0.85);
         assert!(plain.len() <= 32, "the ratio test keeps {} of 60", plain.len());
         assert!(plain.iter().all(|m| truth.contains(m)));
         let fit = TranslationFit {
