@@ -74,34 +74,20 @@ pub fn mutual_matches(a: &[f32], b: &[f32], ratio: f32) -> Vec<(usize, usize)> {
         return Vec::new();
     }
     let (dots, norms_a, norms_b) = products(a, b);
-    // a's nearest two, kept as three arrays and updated without branches so that the compiler
-    // vectorises the pass down each column; b's come from one reduction per column.
-    let (mut best_a, mut second_a, mut index_a) = (vec![f32::INFINITY; n], vec![f32::INFINITY; n], vec![0usize; n]);
+    let mut of_a = vec![NearestTwo::NONE; n];
     let mut of_b = vec![NearestTwo::NONE; m];
-    let mut column_squared = vec![0.0f32; n];
     for ((j, column), nearest_of_j) in dots.column_iter().enumerate().zip(of_b.iter_mut()) {
-        let norm_b = norms_b[j];
-        for i in 0..n {
+        for (i, ((&dot, norm_a), nearest_of_i)) in column.iter().zip(&norms_a).zip(of_a.iter_mut()).enumerate() {
             // Exact for SIFT's whole-number entries; the clamp guards other descriptors, whose
             // expansion may round a little below zero.
-            let squared = (norms_a[i] + norm_b - 2.0 * column[i]).max(0.0);
-            column_squared[i] = squared;
-            let nearer = squared < best_a[i];
-            second_a[i] = if nearer { best_a[i] } else { second_a[i].min(squared) };
-            index_a[i] = if nearer { j } else { index_a[i] };
-            best_a[i] = if nearer { squared } else { best_a[i] };
-        }
-        for (i, &squared) in column_squared.iter().enumerate() {
+            let squared = (norm_a + norms_b[j] - 2.0 * dot).max(0.0);
+            nearest_of_i.offer(squared, j);
             nearest_of_j.offer(squared, i);
         }
     }
-    let of_a = (0..n).map(|i| NearestTwo {
-        best: best_a[i],
-        second: second_a[i],
-        index: index_a[i],
-    });
     let backward: Vec<Option<usize>> = of_b.iter().map(|nearest| nearest.passing(ratio)).collect();
-    of_a.enumerate()
+    of_a.iter()
+        .enumerate()
         .filter_map(|(i, nearest)| {
             let j = nearest.passing(ratio)?;
             (backward[j] == Some(i)).then_some((i, j))
