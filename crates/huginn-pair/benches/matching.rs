@@ -8,25 +8,12 @@
 //! every pair's matches are the same.
 
 use huginn_core::ViewSpec;
+use huginn_pair::View;
 use huginn_pair::matching::{DESCRIPTOR_LEN, mutual_matches, mutual_matches_by_opencv};
-use opencv::core::{KeyPoint, Mat, Vector, no_array};
-use opencv::features2d::SIFT;
-use opencv::prelude::*;
+use huginn_pair::sift::descriptors;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Instant;
-
-fn descriptors(view: &image::RgbImage, features: i32) -> Vec<f32> {
-    let grey: Vec<u8> = image::DynamicImage::ImageRgb8(view.clone()).to_luma8().into_raw();
-    let image = Mat::new_rows_cols_with_data(view.height() as i32, view.width() as i32, &grey).unwrap();
-    let mut sift = SIFT::create(features, 3, 0.04, 10.0, 1.6).unwrap();
-    let (mut keypoints, mut descriptors) = (Vector::<KeyPoint>::new(), Mat::default());
-    sift.detect_and_compute(&image, &no_array(), &mut keypoints, &mut descriptors, false)
-        .unwrap();
-    if keypoints.is_empty() {
-        return Vec::new();
-    }
-    descriptors.data_typed::<f32>().unwrap().to_vec()
-}
 
 fn main() {
     let mut features = 2000;
@@ -42,14 +29,15 @@ fn main() {
         .unwrap_or_else(|| root.join("../shared"))
         .join("media");
     let mut views = Vec::new();
-    for name in ["street_pano_a.jpg", "street_pano_b.jpg"] {
+    for (source, name) in ["street_pano_a.jpg", "street_pano_b.jpg"].into_iter().enumerate() {
         let path = media.join(name);
         let pano = image::open(&path)
             .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
             .to_rgb8();
         for yaw in [0.0, 90.0, 180.0, 270.0] {
-            let view = huginn_core::projection::project(&pano, ViewSpec::square(yaw, 0.0, 90.0, 512)).unwrap();
-            views.push(descriptors(&view, features));
+            let spec = ViewSpec::square(yaw, 0.0, 90.0, 512);
+            let image = huginn_core::projection::project(&pano, spec).unwrap();
+            views.push(descriptors(&View::new(source as u64, spec, Arc::new(image)).unwrap(), features).unwrap());
         }
     }
     let mut pairs = Vec::new();

@@ -378,6 +378,13 @@ impl PairModel for SiftEstimator {
     }
 }
 
+/// The SIFT descriptors of a view, `matching::DESCRIPTOR_LEN` floats each, exactly as the
+/// estimator detects them (at most `features`, the strongest): what the matching bench
+/// matches, so that it times the estimator's own input.
+pub fn descriptors(view: &View, features: i32) -> Result<Vec<f32>, PairError> {
+    Ok(detect(view, features)?.descriptors)
+}
+
 fn detect(view: &View, features: i32) -> Result<Features, PairError> {
     let grey = cv::grey(&view.image);
     let image = Mat::new_rows_cols_with_data(view.image.height() as i32, view.image.width() as i32, &grey)?;
