@@ -52,10 +52,17 @@ pub enum StoreError {
     },
     #[error("database URL {url:?} is not supported (expected postgres://… or sqlite:…)")]
     UnsupportedUrl { url: String },
+    #[error("no such database (a reader never creates one; mine into it first)")]
+    NoDatabase { url: String },
+    #[error("not a Huginn database (it has no pairs table; mine into it or run huginn migrate first)")]
+    NoSchema { url: String },
+    // The wrapped errors are in the message, not also the error's source: sqlx's own messages
+    // already repeat their source, and a reporter that prints the chain (`{:#}`) would say
+    // the same sentence three times.
     #[error("cannot migrate the database: {0}")]
-    Migrate(#[from] sqlx::migrate::MigrateError),
+    Migrate(sqlx::migrate::MigrateError),
     #[error("database error: {0}")]
-    Database(#[from] sqlx::Error),
+    Database(sqlx::Error),
     #[error(
         "video {video_id:?} is stored from {}, and this call names {}: an id names one video \
          across the store, so give this one another id{}; nothing was added",
@@ -79,6 +86,18 @@ pub enum StoreError {
     NeedsPostgres(&'static str),
     #[error("commit interrupted on purpose after writing {0} (test fault)")]
     Interrupted(&'static str),
+}
+
+impl From<sqlx::Error> for StoreError {
+    fn from(e: sqlx::Error) -> Self {
+        Self::Database(e)
+    }
+}
+
+impl From<sqlx::migrate::MigrateError> for StoreError {
+    fn from(e: sqlx::migrate::MigrateError) -> Self {
+        Self::Migrate(e)
+    }
 }
 
 fn others_too(others: usize) -> String {
@@ -366,6 +385,39 @@ impl Store {
             return Err(StoreError::UnsupportedUrl { url: url.to_owned() });
         };
         Ok(Self { backend })
+    }
+
+    /// Opens a database that must already hold Huginn's schema, for readers (`huginn eval`):
+    /// a SQLite file that does not exist is [`StoreError::NoDatabase`] and is not created, and
+    /// a database without the schema is [`StoreError::NoSchema`], rather than a missing
+    /// table's SQL error halfway through a read.
+    pub async fn open_existing(url: &str) -> Result<Self, StoreError> {
+        if url.starts_with("sqlite:") && !url.contains(":memory:") {
+            use std::str::FromStr;
+            let options = sqlx::sqlite::SqliteConnectOptions::from_str(url)?;
+            if !options.get_filename().exists() {
+                return Err(StoreError::NoDatabase { url: url.to_owned() });
+            }
+        }
+        let store = Self::connect(url).await?;
+        let has_schema: bool = match &store.backend {
+            Backend::Postgres(pool) => {
+                sqlx::query_scalar("SELECT to_regclass('pairs') IS NOT NULL")
+                    .fetch_one(pool)
+                    .await?
+            }
+            Backend::Sqlite(pool) => {
+                sqlx::query_scalar(
+                    "SELECT EXISTS (SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'pairs')",
+                )
+                .fetch_one(pool)
+                .await?
+            }
+        };
+        if !has_schema {
+            return Err(StoreError::NoSchema { url: url.to_owned() });
+        }
+        Ok(store)
     }
 
     /// Applies the embedded migrations (idempotent).

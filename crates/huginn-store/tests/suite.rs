@@ -857,21 +857,68 @@ both_backends!(
 /// Cases that start from an empty database and migrate it themselves.
 mod unmigrated {
     macro_rules! from_scratch {
-        ($($backend:ident, $constructor:ident: $case:ident),* $(,)?) => {
+        ($($case:ident),* $(,)?) => {
             $(
-                #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-                async fn $backend() {
-                    let store = super::TestStore::$constructor().await;
-                    super::$case(&store).await;
-                    store.finish().await;
+                mod $case {
+                    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+                    async fn postgres() {
+                        let store = super::super::TestStore::postgres_unmigrated().await;
+                        super::super::$case(&store).await;
+                        store.finish().await;
+                    }
+
+                    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+                    async fn sqlite() {
+                        let store = super::super::TestStore::sqlite_unmigrated().await;
+                        super::super::$case(&store).await;
+                        store.finish().await;
+                    }
                 }
             )*
         };
     }
     from_scratch!(
-        postgres, postgres_unmigrated: rows_stored_before_the_direction_columns_get_theirs,
-        sqlite, sqlite_unmigrated: rows_stored_before_the_direction_columns_get_theirs,
+        rows_stored_before_the_direction_columns_get_theirs,
+        a_reader_opens_only_a_database_that_holds_the_schema,
     );
+}
+
+/// Readers (`huginn eval`) open only what mining made: a database without the schema is
+/// refused as such before any read, and once migrated it opens.
+async fn a_reader_opens_only_a_database_that_holds_the_schema(t: &TestStore) {
+    match Store::open_existing(&t.url).await {
+        Err(e @ StoreError::NoSchema { .. }) => {
+            assert!(e.to_string().contains("not a Huginn database"), "{e}")
+        }
+        other => panic!("{}: expected NoSchema, got {other:?}", t.url),
+    }
+    t.store.migrate().await.unwrap();
+    Store::open_existing(&t.url).await.expect("a migrated database opens");
+}
+
+/// A reader given a SQLite file that does not exist says so and leaves no file behind (a
+/// mistyped path must not become an empty database that later reads report as unmined).
+#[tokio::test]
+async fn a_reader_never_creates_a_sqlite_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("absent.db");
+    let url = format!("sqlite:{}", path.display());
+    assert!(
+        matches!(Store::open_existing(&url).await, Err(StoreError::NoDatabase { url: ref u }) if *u == url),
+        "{url}"
+    );
+    assert!(!path.exists(), "{} was created", path.display());
+}
+
+/// A database error is told once: the store's message carries sqlx's, which already carries
+/// its own cause, so none of them is also a source that a chain printer would repeat.
+#[tokio::test]
+async fn a_database_error_is_told_once() {
+    let t = TestStore::sqlite_unmigrated().await;
+    let err = t.store.stored_pairs("v0").await.expect_err("no schema, no pairs table");
+    let chain = format!("{:#}", anyhow::Error::from(err));
+    assert_eq!(chain.matches("no such table").count(), 1, "{chain}");
+    t.finish().await;
 }
 
 /// The cases only Postgres runs (SQLite has no cluster).

@@ -373,7 +373,7 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<Evaluation> {
         .clone()
         .unwrap_or_else(|| video_id(Path::new(&truth.video.file)));
     let (pairs, frame_pairs, summary, times, parameters) = block_on(async {
-        let store = Store::connect(&args.db)
+        let store = Store::open_existing(&args.db)
             .await
             .with_context(|| format!("opening {}", args.db))?;
         let pairs = store.stored_pairs(&id).await?;

@@ -371,7 +371,21 @@ fn mine_then_eval_a_synthetic_video() {
         printed.contains("window = 5") && printed.contains("size_px = 320"),
         "{printed}"
     );
+    // A reader never creates a database: a mistyped path is named, and no file is left.
+    let absent = dir.path().join("absent.db");
+    let absent_db = format!("sqlite:{}", absent.display());
+    let empty = dir.path().join("empty.db");
+    std::fs::write(&empty, b"").unwrap();
+    let empty_db = format!("sqlite:{}", empty.display());
     for (args, says) in [
+        (
+            vec!["eval", "--truth", truth.to_str().unwrap(), "--db", absent_db.as_str()],
+            "absent.db: no such database",
+        ),
+        (
+            vec!["eval", "--truth", truth.to_str().unwrap(), "--db", empty_db.as_str()],
+            "empty.db: not a Huginn database",
+        ),
         (vec!["mine", "/missing.mp4", "--db", db.as_str()], "/missing.mp4"),
         (vec!["mine", video.to_str().unwrap(), "--window", "1"], "window 1"),
         (
@@ -387,6 +401,8 @@ fn mine_then_eval_a_synthetic_video() {
             text(&out)
         );
     }
+
+    assert!(!absent.exists(), "eval created {}", absent.display());
 
     // Nothing stored is lost to a second run. The id is the file name: another file of the
     // same name is refused, alone or beside the first, and the first's pairs stay.
