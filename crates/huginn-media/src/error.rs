@@ -13,12 +13,9 @@ pub enum MediaError {
     #[error("{path}: the file is empty (0 bytes)")]
     Empty { path: PathBuf },
 
-    #[error("{path}: cannot read: {source}")]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    // The I/O error is in the message and not also a source, so that a chain printer says it once.
+    #[error("{path}: cannot read: {error}")]
+    Io { path: PathBuf, error: std::io::Error },
 
     #[error("{path}: not a recognised video container (FFmpeg: {detail})")]
     UnrecognisedFormat { path: PathBuf, detail: String },
@@ -78,7 +75,7 @@ impl MediaError {
             std::io::ErrorKind::NotFound => MediaError::NotFound { path: path.to_owned() },
             _ => MediaError::Io {
                 path: path.to_owned(),
-                source,
+                error: source,
             },
         }
     }

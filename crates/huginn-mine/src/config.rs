@@ -308,8 +308,9 @@ impl Default for MineConfig {
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("{path}: {source}")]
-    Read { path: String, source: std::io::Error },
+    // The I/O error is in the message and not also a source, so that a chain printer says it once.
+    #[error("{path}: {error}")]
+    Read { path: String, error: std::io::Error },
     #[error("{path}: {detail}")]
     Parse { path: String, detail: String },
     #[error("mining config: {0}")]
@@ -319,9 +320,9 @@ pub enum ConfigError {
 impl MineConfig {
     /// Reads a TOML file (any field may be left out; unknown fields are an error).
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Read {
             path: path.display().to_string(),
-            source,
+            error,
         })?;
         let config: MineConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
             path: path.display().to_string(),

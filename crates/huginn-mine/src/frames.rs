@@ -31,7 +31,7 @@ impl Frames {
                     .tempdir()
                     .map_err(|e| MineError::Io {
                         what: "creating a spill directory for frames".into(),
-                        source: e,
+                        error: e,
                     })?,
             )
         } else {
@@ -60,7 +60,7 @@ impl Frames {
             pano.save_with_format(&path, image::ImageFormat::Png)
                 .map_err(|e| MineError::Io {
                     what: format!("spilling frame {k} to {}", path.display()),
-                    source: std::io::Error::other(e),
+                    error: std::io::Error::other(e),
                 })?;
         }
         self.recent.push_back((k, pano));
@@ -79,7 +79,7 @@ impl Frames {
             .ok_or_else(|| MineError::Internal(format!("frame {k} left the window and was not kept")))?;
         let image = image::open(&path).map_err(|e| MineError::Io {
             what: format!("reading spilled frame {}", path.display()),
-            source: std::io::Error::other(e),
+            error: std::io::Error::other(e),
         })?;
         Ok(Arc::new(image.to_rgb8()))
     }

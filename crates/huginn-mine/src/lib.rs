@@ -32,8 +32,9 @@ pub enum MineError {
     Media(#[from] huginn_media::MediaError),
     #[error(transparent)]
     Model(#[from] huginn_pair::PairError),
-    #[error("{what}: {source}")]
-    Io { what: String, source: std::io::Error },
+    // The I/O error is in the message and not also a source, so that a chain printer says it once.
+    #[error("{what}: {error}")]
+    Io { what: String, error: std::io::Error },
     #[error("{0}")]
     Internal(String),
     /// The caller asked the run to stop (a worker whose lease was lost or job cancelled).

@@ -86,12 +86,9 @@ impl SynthConfig {
 pub enum SynthError {
     #[error("invalid synthetic scene settings: {0}")]
     InvalidConfig(String),
-    #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    // The I/O error is in the message and not also a source, so that a chain printer says it once.
+    #[error("{path}: {error}")]
+    Io { path: PathBuf, error: std::io::Error },
     #[error("{path}: not a valid truth file: {detail}")]
     BadTruth { path: PathBuf, detail: String },
     #[error(transparent)]
@@ -152,9 +149,9 @@ pub fn synthesize(
 ) -> Result<Truth, SynthError> {
     config.validate()?;
     let out_dir = out_dir.as_ref();
-    std::fs::create_dir_all(out_dir).map_err(|source| SynthError::Io {
+    std::fs::create_dir_all(out_dir).map_err(|error| SynthError::Io {
         path: out_dir.to_owned(),
-        source,
+        error,
     })?;
     let truth = describe(config)?;
     let (width, height) = (truth.video.width, truth.video.height);

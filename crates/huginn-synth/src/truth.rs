@@ -92,9 +92,9 @@ pub struct Truth {
 impl Truth {
     pub fn load(path: impl AsRef<Path>) -> Result<Self, SynthError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| SynthError::Io {
+        let text = std::fs::read_to_string(path).map_err(|error| SynthError::Io {
             path: path.to_owned(),
-            source,
+            error,
         })?;
         let truth: Truth = serde_json::from_str(&text).map_err(|e| SynthError::BadTruth {
             path: path.to_owned(),
@@ -112,9 +112,9 @@ impl Truth {
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), SynthError> {
         let path = path.as_ref();
         let text = serde_json::to_string_pretty(self).expect("truth serialises");
-        std::fs::write(path, text).map_err(|source| SynthError::Io {
+        std::fs::write(path, text).map_err(|error| SynthError::Io {
             path: path.to_owned(),
-            source,
+            error,
         })
     }
 

@@ -403,6 +403,14 @@ fn mine_then_eval_a_synthetic_video() {
     }
 
     assert!(!absent.exists(), "eval created {}", absent.display());
+    // An I/O error is told once, not again as its own cause.
+    for args in [
+        vec!["mine", video.to_str().unwrap(), "--config", "/missing.toml"],
+        vec!["eval", "--truth", "/missing.json", "--db", db.as_str()],
+    ] {
+        let said = String::from_utf8_lossy(&huginn(&args).stderr).into_owned();
+        assert_eq!(said.matches("No such file or directory").count(), 1, "{args:?}: {said}");
+    }
 
     // Nothing stored is lost to a second run. The id is the file name: another file of the
     // same name is refused, alone or beside the first, and the first's pairs stay.
