@@ -360,6 +360,12 @@ macro_rules! dispatch {
 impl Store {
     /// Connects to `postgres://…` or `sqlite:PATH` (created if missing) / `sqlite::memory:`.
     pub async fn connect(url: &str) -> Result<Self, StoreError> {
+        Self::open(url, true).await
+    }
+
+    /// [`Store::connect`], creating a missing SQLite file only when `create` (otherwise it is
+    /// [`StoreError::NoDatabase`]).
+    async fn open(url: &str, create: bool) -> Result<Self, StoreError> {
         let backend = if url.starts_with("postgres://") || url.starts_with("postgresql://") {
             let pool = sqlx::postgres::PgPoolOptions::new()
                 .max_connections(16)
@@ -369,8 +375,12 @@ impl Store {
             Backend::Postgres(pool)
         } else if url.starts_with("sqlite:") {
             use std::str::FromStr;
-            let options = sqlx::sqlite::SqliteConnectOptions::from_str(url)?
-                .create_if_missing(true)
+            let options = sqlx::sqlite::SqliteConnectOptions::from_str(url)?;
+            if !create && !url.contains(":memory:") && !options.get_filename().exists() {
+                return Err(StoreError::NoDatabase { url: url.to_owned() });
+            }
+            let options = options
+                .create_if_missing(create)
                 .foreign_keys(true)
                 .journal_mode(sqlx::sqlite::SqliteJournalMode::Wal)
                 .busy_timeout(Duration::from_secs(30));
@@ -392,14 +402,7 @@ impl Store {
     /// a database without the schema is [`StoreError::NoSchema`], rather than a missing
     /// table's SQL error halfway through a read.
     pub async fn open_existing(url: &str) -> Result<Self, StoreError> {
-        if url.starts_with("sqlite:") && !url.contains(":memory:") {
-            use std::str::FromStr;
-            let options = sqlx::sqlite::SqliteConnectOptions::from_str(url)?;
-            if !options.get_filename().exists() {
-                return Err(StoreError::NoDatabase { url: url.to_owned() });
-            }
-        }
-        let store = Self::connect(url).await?;
+        let store = Self::open(url, false).await?;
         let has_schema: bool = match &store.backend {
             Backend::Postgres(pool) => {
                 sqlx::query_scalar("SELECT to_regclass('pairs') IS NOT NULL")
