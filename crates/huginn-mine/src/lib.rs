@@ -494,7 +494,7 @@ impl Miner {
         }
         // Refine every overlapping combination first: the camera-height prior pools the floor
         // seen by all of a frame pair's view pairs.
-        let mut overlapping = Vec::new();
+        let (mut to_refine, mut starts) = (Vec::new(), Vec::new());
         for ((i, j), estimate) in combinations.into_iter().zip(estimates) {
             let passed = self.passes(&estimate);
             if let Some(trace) = &mut self.trace {
@@ -506,11 +506,14 @@ impl Miner {
                 });
             }
             let initial = (self.specs[i], self.specs[j]);
-            if !passed && !self.is_near_miss(&estimate, &initial.1) {
-                continue;
+            if passed || self.is_near_miss(&estimate, &initial.1) {
+                to_refine.push((i, j, initial, estimate.confidence, passed));
+                starts.push((initial, estimate));
             }
-            let initial_mu = estimate.confidence;
-            let (refined, estimate, calls) = self.refine(frames, t, u, initial, estimate)?;
+        }
+        let refined = self.refine_all(frames, t, u, starts)?;
+        let mut overlapping = Vec::new();
+        for ((i, j, initial, initial_mu, passed), (refined, estimate, calls)) in to_refine.into_iter().zip(refined) {
             summary.model_calls += calls;
             match found_by {
                 FoundBy::Window => summary.refinement_calls += calls,
@@ -629,62 +632,47 @@ impl Miner {
         ))
     }
 
-    /// Maximises μ over yaw and pitch of both views within the call budget: first turn b
-    /// towards a's content using the estimated rotation, then a coordinate search whose step
-    /// halves when no move improves μ. Returns the best views, their estimate and the calls.
-    fn refine(
+    /// Maximises μ over yaw and pitch of both views of each start within the call budget
+    /// ([`Refinement`]), the searches side by side: each round's calls, one per search, go to
+    /// the model as one batch, which spreads them over the cores (or one GPU batch) where one
+    /// search's calls, each waiting on the last, cannot be. Each search sees only its own
+    /// results, so it ends where it would alone. Returns each start's best views, their
+    /// estimate and the calls it made.
+    #[allow(clippy::type_complexity)]
+    fn refine_all(
         &mut self,
         frames: &mut Frames,
         t: usize,
         u: usize,
-        start: (ViewSpec, ViewSpec),
-        first: PairEstimate,
-    ) -> Result<((ViewSpec, ViewSpec), PairEstimate, usize), MineError> {
+        starts: Vec<((ViewSpec, ViewSpec), PairEstimate)>,
+    ) -> Result<Vec<((ViewSpec, ViewSpec), PairEstimate, usize)>, MineError> {
         let budget = if self.config.refine.enabled {
             self.config.refine.max_calls
         } else {
             0
         };
-        let (mut best_specs, mut best, mut calls) = (start, first, 0usize);
-        let mut candidates: Vec<(ViewSpec, ViewSpec)> = Vec::new();
-        if let Some(b) = best.pose.and_then(|pose| turned_towards(&start.1, &pose.rotation)) {
-            candidates.push((start.0, b));
-        }
-        let mut step = self.config.refine.step_deg;
-        let mut axis = 0usize;
-        let mut since_improvement = 0usize;
-        while calls < budget {
-            let (a, b) = match candidates.pop() {
-                Some(c) => c,
-                None => {
-                    // Coordinate search: yaw b, pitch b, yaw a, pitch a, each ±step.
-                    let (mut a, mut b) = best_specs;
-                    let sign = if axis.is_multiple_of(2) { 1.0 } else { -1.0 };
-                    match (axis / 2) % 4 {
-                        0 => b.yaw_deg = search::wrap_deg(b.yaw_deg + sign * step),
-                        1 => b.pitch_deg = clamp_pitch(b.pitch_deg + sign * step),
-                        2 => a.yaw_deg = search::wrap_deg(a.yaw_deg + sign * step),
-                        _ => a.pitch_deg = clamp_pitch(a.pitch_deg + sign * step),
-                    }
-                    axis += 1;
-                    since_improvement += 1;
-                    if since_improvement >= 8 {
-                        step /= 2.0;
-                        since_improvement = 0;
-                    }
-                    (a, b)
-                }
-            };
-            let (va, vb) = (frames.view(t, &a)?, frames.view(u, &b)?);
-            let e = self.model.estimate(&va, &vb)?;
-            calls += 1;
-            if self.passes(&e) && e.confidence > best.confidence {
-                best_specs = (a, b);
-                best = e;
-                since_improvement = 0;
+        let step_deg = self.config.refine.step_deg;
+        let mut searches: Vec<Refinement> = starts
+            .into_iter()
+            .map(|(views, first)| Refinement::new(views, first, step_deg))
+            .collect();
+        for _ in 0..budget {
+            if searches.is_empty() {
+                break;
+            }
+            let proposed: Vec<(ViewSpec, ViewSpec)> = searches.iter_mut().map(Refinement::next_views).collect();
+            let views = proposed
+                .iter()
+                .map(|(a, b)| Ok((frames.view(t, a)?, frames.view(u, b)?)))
+                .collect::<Result<Vec<_>, MineError>>()?;
+            let pairs: Vec<(&View, &View)> = views.iter().map(|(a, b)| (a, b)).collect();
+            let estimates = self.model.estimate_batch(&pairs)?;
+            for ((search, views), estimate) in searches.iter_mut().zip(proposed).zip(estimates) {
+                let passes = self.passes(&estimate);
+                search.record(views, estimate, passes);
             }
         }
-        Ok((best_specs, best, calls))
+        Ok(searches.into_iter().map(|s| (s.best_views, s.best, budget)).collect())
     }
 
     fn rows(&self, frames: Vec<FrameRow>, kept: Vec<Kept>, mut summary: Summary) -> Mined {
@@ -785,6 +773,69 @@ fn turned_towards(b: &ViewSpec, rotation_b_from_a: &nalgebra::Rotation3<f64>) ->
     let moved =
         search::wrap_deg(turned.yaw_deg - b.yaw_deg).abs() > 1.0 || (turned.pitch_deg - b.pitch_deg).abs() > 1.0;
     moved.then_some(turned)
+}
+
+/// One view pair's refinement between calls: first b turned towards a's content by the
+/// estimated rotation, then a coordinate search (yaw b, pitch b, yaw a, pitch a, each ±step)
+/// whose step halves after eight moves without improvement. Kept as a state rather than a
+/// loop so that many searches can share each round's model batch ([`Miner::refine_all`]).
+struct Refinement {
+    best_views: (ViewSpec, ViewSpec),
+    best: PairEstimate,
+    turned: Option<(ViewSpec, ViewSpec)>,
+    step_deg: f64,
+    axis: usize,
+    since_improvement: usize,
+}
+
+impl Refinement {
+    fn new(start: (ViewSpec, ViewSpec), first: PairEstimate, step_deg: f64) -> Self {
+        let turned = first
+            .pose
+            .and_then(|pose| turned_towards(&start.1, &pose.rotation))
+            .map(|b| (start.0, b));
+        Self {
+            best_views: start,
+            best: first,
+            turned,
+            step_deg,
+            axis: 0,
+            since_improvement: 0,
+        }
+    }
+
+    /// The views the next call should estimate.
+    fn next_views(&mut self) -> (ViewSpec, ViewSpec) {
+        if let Some(turned) = self.turned.take() {
+            return turned;
+        }
+        let (mut a, mut b) = self.best_views;
+        let sign = if self.axis.is_multiple_of(2) { 1.0 } else { -1.0 };
+        let step = sign * self.step_deg;
+        match (self.axis / 2) % 4 {
+            0 => b.yaw_deg = search::wrap_deg(b.yaw_deg + step),
+            1 => b.pitch_deg = clamp_pitch(b.pitch_deg + step),
+            2 => a.yaw_deg = search::wrap_deg(a.yaw_deg + step),
+            _ => a.pitch_deg = clamp_pitch(a.pitch_deg + step),
+        }
+        self.axis += 1;
+        self.since_improvement += 1;
+        if self.since_improvement >= 8 {
+            self.step_deg /= 2.0;
+            self.since_improvement = 0;
+        }
+        (a, b)
+    }
+
+    /// Takes the estimate of the views [`Refinement::next_views`] gave: the new best when it
+    /// passes τ with a higher μ.
+    fn record(&mut self, views: (ViewSpec, ViewSpec), estimate: PairEstimate, passes: bool) {
+        if passes && estimate.confidence > self.best.confidence {
+            self.best_views = views;
+            self.best = estimate;
+            self.since_improvement = 0;
+        }
+    }
 }
 
 /// The views of frames t and u that `combinations` pair up, `specs` giving each index's view.
@@ -1033,6 +1084,91 @@ fn stored_source(source: CoreScaleSource) -> ScaleSource {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A pair model whose μ peaks where b looks 37° to a's right and 6° up, and whose pose
+    /// turns b that way; it counts the batches it is given.
+    struct Peak {
+        batches: std::sync::Arc<std::sync::Mutex<Vec<usize>>>,
+    }
+
+    impl PairModel for Peak {
+        fn name(&self) -> String {
+            "peak".into()
+        }
+        fn threshold(&self) -> f64 {
+            20.0
+        }
+        fn estimate_batch(&mut self, pairs: &[(&View, &View)]) -> Result<Vec<PairEstimate>, huginn_pair::PairError> {
+            self.batches.lock().unwrap().push(pairs.len());
+            Ok(pairs
+                .iter()
+                .map(|(a, b)| {
+                    let off = (search::wrap_deg(b.spec.yaw_deg - a.spec.yaw_deg - 37.0)).abs()
+                        + (b.spec.pitch_deg - 6.0).abs()
+                        + a.spec.pitch_deg.abs();
+                    let turn = nalgebra::Rotation3::from_axis_angle(
+                        &nalgebra::Vector3::y_axis(),
+                        (b.spec.yaw_deg - a.spec.yaw_deg - 37.0).to_radians(),
+                    );
+                    PairEstimate {
+                        pose: Some(huginn_pair::RelativePose {
+                            rotation: turn,
+                            translation: Some(nalgebra::Vector3::x()),
+                        }),
+                        confidence: 200.0 - off,
+                        threshold: 20.0,
+                        depth_samples: Vec::new(),
+                        evidence: Default::default(),
+                    }
+                })
+                .collect())
+        }
+        fn clear_cache(&mut self) {}
+    }
+
+    /// Refining a frame pair's combinations side by side, one batch a round, ends each where
+    /// refining it alone does, with the same calls.
+    #[test]
+    fn refinements_side_by_side_end_where_each_alone_does() {
+        let batches = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let config = MineConfig {
+            refine: config::RefineConfig {
+                max_calls: 6,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let model = Box::new(Peak {
+            batches: batches.clone(),
+        });
+        let mut miner = Miner::with_models(config, model, None);
+        let mut frames = Frames::new(2, 8, false).unwrap();
+        for k in 0..2 {
+            let pano = image::RgbImage::from_fn(128, 64, |x, y| image::Rgb([(x * 2) as u8, (y * 4) as u8, k as u8]));
+            frames.push(k, pano).unwrap();
+        }
+        let specs = miner.specs.clone();
+        let starts: Vec<((ViewSpec, ViewSpec), PairEstimate)> = [(0, 0), (0, 1), (2, 1)]
+            .into_iter()
+            .map(|(i, j)| {
+                let views = (frames.view(0, &specs[i]).unwrap(), frames.view(1, &specs[j]).unwrap());
+                let first = miner.model.estimate(&views.0, &views.1).unwrap();
+                ((specs[i], specs[j]), first)
+            })
+            .collect();
+        batches.lock().unwrap().clear();
+        let together = miner.refine_all(&mut frames, 0, 1, starts.clone()).unwrap();
+        assert_eq!(*batches.lock().unwrap(), vec![3; 6], "one batch of all three a round");
+        for (start, side_by_side) in starts.into_iter().zip(together) {
+            let alone = miner.refine_all(&mut frames, 0, 1, vec![start.clone()]).unwrap();
+            assert_eq!(alone, vec![side_by_side.clone()]);
+            assert_eq!(side_by_side.2, 6);
+            assert!(
+                side_by_side.1.confidence > start.1.confidence,
+                "refinement improved nothing"
+            );
+        }
+    }
 
     /// The coarse estimator takes its guided second look below `coarse_second_look_below`
     /// matches, and none at 0, whatever the coarse threshold that picks the candidates.

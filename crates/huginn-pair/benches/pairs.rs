@@ -3,7 +3,8 @@
 //! `cargo bench -p huginn-pair --bench pairs`. Prints pairs per second three ways: cold
 //! (both views' keypoints computed for the pair), warm (keypoints cached, as in the windowed
 //! search where each view takes part in many pairs), and the share of the time that goes to
-//! keypoints.
+//! keypoints; then the window's pairs as one batch, as the miner hands them over (views and
+//! pairs spread over the cores), against one pair at a time.
 
 use huginn_core::ViewSpec;
 use huginn_pair::sift::{SiftEstimator, SiftSettings};
@@ -61,6 +62,12 @@ fn main() {
     let warm_s = start.elapsed().as_secs_f64();
     let warm = pairs.len() as f64 / warm_s;
     let window = pairs.len() as f64 / (keypoints_s + warm_s);
+    // The same pairs as one batch, as the miner hands them over: views and pairs spread over
+    // the cores.
+    model.clear_cache();
+    let start = Instant::now();
+    std::hint::black_box(model.estimate_batch(&pairs).unwrap());
+    let batched = pairs.len() as f64 / start.elapsed().as_secs_f64();
 
     println!(
         "pair estimation, 512×512 views, sift-magsac, {} pairs ({overlapping} overlapping), {} cores",
@@ -72,5 +79,9 @@ fn main() {
     println!(
         "  window (each view once):       {window:8.1} pairs/s  ({:.0}% of the time on keypoints)",
         100.0 * keypoints_s / (keypoints_s + warm_s)
+    );
+    println!(
+        "  window, one batch:             {batched:8.1} pairs/s  ({:.2}× the window one pair at a time)",
+        batched / window
     );
 }

@@ -17,7 +17,7 @@
 //!   known depth).
 
 use crate::cv;
-use crate::model::{PairError, PairEstimate, PairModel, RelativePose, View, ViewCache};
+use crate::model::{PairError, PairEstimate, PairModel, RelativePose, View, ViewCache, ViewKey};
 use huginn_core::Intrinsics;
 use huginn_core::scale::DepthSample;
 use nalgebra::{Rotation3, Vector3};
@@ -25,8 +25,9 @@ use opencv::calib3d;
 use opencv::core::{self, Mat, Vector};
 use opencv::features2d::SIFT;
 use opencv::prelude::*;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 
 /// The estimator's settings; the defaults are what the tests calibrate.
@@ -99,15 +100,6 @@ impl SiftEstimator {
 
     pub fn settings(&self) -> &SiftSettings {
         &self.settings
-    }
-
-    fn features(&mut self, view: &View) -> Result<Arc<Features>, PairError> {
-        if let Some(f) = self.cache.get(&view.key) {
-            return Ok(f);
-        }
-        let f = Arc::new(detect(view, self.settings.features)?);
-        self.cache.insert(view.key, f.clone());
-        Ok(f)
     }
 
     fn pair(&self, a: &View, fa: &Features, b: &View, fb: &Features) -> Result<PairEstimate, PairError> {
@@ -363,13 +355,36 @@ impl PairModel for SiftEstimator {
         self.settings.threshold
     }
 
+    /// Each view's keypoints once, then every pair, both spread over the cores: a batch's
+    /// views and pairs are independent of one another, and every step is deterministic
+    /// (OpenCV's USAC solvers seed their own generator), so the estimates are those of the
+    /// pairs taken one by one, in the same order.
     fn estimate_batch(&mut self, pairs: &[(&View, &View)]) -> Result<Vec<PairEstimate>, PairError> {
+        // Held here for the whole batch: a batch can hold more views than the cache keeps.
+        let mut features: HashMap<ViewKey, Arc<Features>> = HashMap::new();
+        let mut missing: Vec<&View> = Vec::new();
+        for view in pairs.iter().flat_map(|(a, b)| [*a, *b]) {
+            if features.contains_key(&view.key) || missing.iter().any(|m| m.key == view.key) {
+                continue;
+            }
+            match self.cache.get(&view.key) {
+                Some(f) => {
+                    features.insert(view.key, f);
+                }
+                None => missing.push(view),
+            }
+        }
+        let most = self.settings.features;
+        let detected: Vec<Result<Features, PairError>> = missing.par_iter().map(|v| detect(v, most)).collect();
+        for (view, f) in missing.iter().zip(detected) {
+            let f = Arc::new(f?);
+            self.cache.insert(view.key, f.clone());
+            features.insert(view.key, f);
+        }
+        let this = &*self;
         pairs
-            .iter()
-            .map(|(a, b)| {
-                let (fa, fb) = (self.features(a)?, self.features(b)?);
-                self.pair(a, &fa, b, &fb)
-            })
+            .par_iter()
+            .map(|(a, b)| this.pair(a, &features[&a.key], b, &features[&b.key]))
             .collect()
     }
 

@@ -25,6 +25,30 @@ fn sift_keeps_the_pair_model_contract() {
     suite::pair_model_contract(&mut estimator(), &list);
 }
 
+/// A batch spreads its views and pairs over the cores; what it returns must be exactly what
+/// the pairs give one at a time, in order, poses, depth samples and evidence alike, however
+/// the work was scheduled (run twice), and with views repeated within the batch.
+#[test]
+fn sift_batches_give_what_single_calls_give() {
+    let truth = scene(SceneKind::Room, 6, 4.0, 1);
+    let labelled = pairs(&truth, &[1, 2], 256, 1);
+    let batch: Vec<(&View, &View)> = labelled.iter().take(40).map(|p| (&p.a, &p.b)).collect();
+    let alone: Vec<_> = batch.iter().map(|(a, b)| estimator().estimate(a, b).unwrap()).collect();
+    assert!(
+        alone.iter().filter(|e| e.overlapping()).count() >= 3,
+        "too few overlapping pairs to compare"
+    );
+    let mut model = estimator();
+    for run in 0..2 {
+        let together = model.estimate_batch(&batch).unwrap();
+        assert_eq!(together.len(), alone.len());
+        for (k, (t, a)) in together.iter().zip(&alone).enumerate() {
+            assert_eq!(t, a, "run {run}, pair {k} ({})", labelled[k].label);
+        }
+        model.clear_cache();
+    }
+}
+
 /// Several seeds of every scene kind; consecutive frames and frames two apart (1 fps walking
 /// at 1.3 m/s: 1.3 m and 2.6 m baselines), all 16 heading combinations, so most pairs do
 /// not overlap. Positives: both views see at least 30% of each other; negatives: under 5%.

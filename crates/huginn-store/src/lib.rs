@@ -357,20 +357,71 @@ macro_rules! dispatch {
     };
 }
 
+/// How long the coordinator and the workers wait at start for a database that is not up yet
+/// ([`Store::connect_waiting`]): long enough for a Postgres started beside them to come up.
+pub const WAIT_FOR_DATABASE: Duration = Duration::from_secs(30);
+
+/// Longest one connection attempt may take: a host that drops packets never refuses.
+const CONNECT_ATTEMPT: Duration = Duration::from_secs(10);
+
+/// One connection to Postgres before the pool is built, so that a server that cannot be
+/// reached is reported with its cause (the pool retries until its acquire timeout and then
+/// says only "pool timed out"), retrying for `wait` what a server not yet up gives: a refused
+/// or failed connection, or SQLSTATE 57P03 (the database system is starting up).
+async fn reach_postgres(options: &sqlx::postgres::PgConnectOptions, wait: Duration) -> Result<(), StoreError> {
+    use sqlx::{ConnectOptions, Connection};
+    let deadline = tokio::time::Instant::now() + wait;
+    loop {
+        let error = match tokio::time::timeout(CONNECT_ATTEMPT, options.connect()).await {
+            Ok(Ok(connection)) => {
+                // Only the answer mattered; the pool opens its own connections.
+                let _ = connection.close().await;
+                return Ok(());
+            }
+            Ok(Err(e)) => e,
+            Err(_) => sqlx::Error::Io(std::io::Error::new(
+                std::io::ErrorKind::TimedOut,
+                format!("no answer within {} s", CONNECT_ATTEMPT.as_secs()),
+            )),
+        };
+        let not_up_yet = match &error {
+            sqlx::Error::Io(_) => true,
+            sqlx::Error::Database(e) => e.code().as_deref() == Some("57P03"),
+            _ => false,
+        };
+        if !not_up_yet || tokio::time::Instant::now() >= deadline {
+            return Err(error.into());
+        }
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+}
+
 impl Store {
     /// Connects to `postgres://…` or `sqlite:PATH` (created if missing) / `sqlite::memory:`.
+    /// A Postgres server that cannot be reached is an error at once, with its cause.
     pub async fn connect(url: &str) -> Result<Self, StoreError> {
-        Self::open(url, true).await
+        Self::open(url, true, Duration::ZERO).await
     }
 
-    /// [`Store::connect`], creating a missing SQLite file only when `create` (otherwise it is
-    /// [`StoreError::NoDatabase`]).
-    async fn open(url: &str, create: bool) -> Result<Self, StoreError> {
+    /// [`Store::connect`] for a service that may start before its database: a Postgres server
+    /// that refuses connections, or says it is still starting, is tried again for up to
+    /// `wait`; the error then is the last attempt's. An error no retry can mend (a wrong
+    /// password, a database that does not exist) is returned at once.
+    pub async fn connect_waiting(url: &str, wait: Duration) -> Result<Self, StoreError> {
+        Self::open(url, true, wait).await
+    }
+
+    /// [`Store::connect_waiting`], creating a missing SQLite file only when `create`
+    /// (otherwise it is [`StoreError::NoDatabase`]).
+    async fn open(url: &str, create: bool, wait: Duration) -> Result<Self, StoreError> {
         let backend = if url.starts_with("postgres://") || url.starts_with("postgresql://") {
+            use std::str::FromStr;
+            let options = sqlx::postgres::PgConnectOptions::from_str(url)?;
+            reach_postgres(&options, wait).await?;
             let pool = sqlx::postgres::PgPoolOptions::new()
                 .max_connections(16)
                 .acquire_timeout(Duration::from_secs(30))
-                .connect(url)
+                .connect_with(options)
                 .await?;
             Backend::Postgres(pool)
         } else if url.starts_with("sqlite:") {
@@ -402,7 +453,7 @@ impl Store {
     /// a database without the schema is [`StoreError::NoSchema`], rather than a missing
     /// table's SQL error halfway through a read.
     pub async fn open_existing(url: &str) -> Result<Self, StoreError> {
-        let store = Self::open(url, false).await?;
+        let store = Self::open(url, false, Duration::ZERO).await?;
         let has_schema: bool = match &store.backend {
             Backend::Postgres(pool) => {
                 sqlx::query_scalar("SELECT to_regclass('pairs') IS NOT NULL")

@@ -926,3 +926,77 @@ mod postgres_only {
     use super::*;
     suite!(postgres: completing_and_leasing_in_one_statement);
 }
+
+/// Connecting where no Postgres listens fails at once and says why, rather than after the
+/// pool's 30-s acquire timeout with only "pool timed out".
+#[tokio::test]
+async fn an_unreachable_postgres_is_named_at_once() {
+    let url = format!("postgres://postgres@127.0.0.1:{}/postgres", huginn_tests::free_port());
+    let started = std::time::Instant::now();
+    let err = Store::connect(&url).await.expect_err("nothing listens there");
+    let message = format!("{:#}", anyhow::Error::from(err)).to_lowercase();
+    assert!(message.contains("refused"), "{message}");
+    assert!(!message.contains("timed out"), "{message}");
+    assert!(
+        started.elapsed() < std::time::Duration::from_secs(5),
+        "{:?}",
+        started.elapsed()
+    );
+}
+
+/// A service waits for a database that is not up yet, and ends with the last attempt's cause.
+#[tokio::test]
+async fn waiting_for_postgres_ends_with_the_cause() {
+    let url = format!("postgres://postgres@127.0.0.1:{}/postgres", huginn_tests::free_port());
+    let started = std::time::Instant::now();
+    let err = Store::connect_waiting(&url, std::time::Duration::from_secs(1))
+        .await
+        .expect_err("nothing listens there");
+    let waited = started.elapsed();
+    let message = format!("{:#}", anyhow::Error::from(err)).to_lowercase();
+    assert!(message.contains("refused"), "{message}");
+    assert!(waited >= std::time::Duration::from_secs(1), "gave up after {waited:?}");
+    assert!(waited < std::time::Duration::from_secs(5), "{waited:?}");
+}
+
+/// What no retry can mend, a database that does not exist, ends the wait at once.
+#[tokio::test]
+async fn waiting_does_not_retry_a_missing_database() {
+    let url = format!("{}/huginn_no_such_database", postgres_server());
+    let started = std::time::Instant::now();
+    let err = Store::connect_waiting(&url, std::time::Duration::from_secs(30))
+        .await
+        .expect_err("no such database");
+    let message = format!("{:#}", anyhow::Error::from(err));
+    assert!(message.contains("does not exist"), "{message}");
+    assert!(
+        started.elapsed() < std::time::Duration::from_secs(5),
+        "{:?}",
+        started.elapsed()
+    );
+}
+
+/// A service started while its Postgres is down connects once the server is back.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_service_connects_once_postgres_comes_up() {
+    let pg = std::sync::Arc::new(huginn_tests::PrivatePostgres::start());
+    let url = pg.url();
+    let restarting = {
+        let pg = pg.clone();
+        std::thread::spawn(move || pg.restart(std::time::Duration::from_secs(2)))
+    };
+    // Connect only once the server is down, so that the first attempts fail.
+    let down = std::time::Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", pg.port)).is_ok() {
+        assert!(
+            down.elapsed() < std::time::Duration::from_secs(10),
+            "the server never stopped"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+    let store = Store::connect_waiting(&url, std::time::Duration::from_secs(30))
+        .await
+        .expect("connected once the server was back");
+    store.migrate().await.expect("a working connection");
+    restarting.join().unwrap();
+}

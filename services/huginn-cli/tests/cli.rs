@@ -377,6 +377,23 @@ fn mine_then_eval_a_synthetic_video() {
     let empty = dir.path().join("empty.db");
     std::fs::write(&empty, b"").unwrap();
     let empty_db = format!("sqlite:{}", empty.display());
+    // Where no Postgres listens, the cause at once (not 30 s later, "pool timed out").
+    let nowhere = format!("postgres://postgres@127.0.0.1:{}/postgres", huginn_tests::free_port());
+    for args in [
+        vec!["eval", "--truth", truth.to_str().unwrap(), "--db", nowhere.as_str()],
+        vec!["mine", video.to_str().unwrap(), "--db", nowhere.as_str()],
+    ] {
+        let started = std::time::Instant::now();
+        let out = huginn(&args);
+        let said = text(&out);
+        assert!(!out.status.success(), "{args:?}");
+        assert!(said.contains(&nowhere) && said.contains("refused"), "{args:?}: {said}");
+        assert!(
+            started.elapsed() < std::time::Duration::from_secs(10),
+            "{args:?}: {:?}",
+            started.elapsed()
+        );
+    }
     for (args, says) in [
         (
             vec!["eval", "--truth", truth.to_str().unwrap(), "--db", absent_db.as_str()],

@@ -226,7 +226,7 @@ async fn serve(
 ) -> anyhow::Result<()> {
     config.validate()?;
     // Migrations first: a coordinator never serves against an old schema.
-    let store = huginn_store::Store::connect(&config.database_url)
+    let store = huginn_store::Store::connect_waiting(&config.database_url, huginn_store::WAIT_FOR_DATABASE)
         .await
         .map_err(|e| anyhow::anyhow!("cannot connect to the database: {e}"))?;
     store.migrate().await?;

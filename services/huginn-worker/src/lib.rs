@@ -162,7 +162,7 @@ pub async fn run(config: Config, shutdown: impl Future<Output = ()>) -> anyhow::
     let url = config.database_url.clone().ok_or_else(|| {
         anyhow::anyhow!("set HUGINN_DATABASE_URL (or --database-url): the worker commits results there")
     })?;
-    let store = huginn_store::Store::connect(&url)
+    let store = huginn_store::Store::connect_waiting(&url, huginn_store::WAIT_FOR_DATABASE)
         .await
         .map_err(|e| anyhow::anyhow!("cannot connect to the database: {e}"))?;
     let token =
