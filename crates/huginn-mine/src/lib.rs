@@ -171,6 +171,19 @@ pub struct Miner {
     trace: Option<TraceSink>,
 }
 
+/// Frames t < u and the view combinations (i, j) of theirs that get a full call.
+type PlannedFramePair = ((usize, usize), Vec<(usize, usize)>);
+
+/// A view pair that passes τ (at once or once refined), before its scale is fitted.
+struct Overlapping {
+    /// Indices into the view specs of frames t and u.
+    views: (usize, usize),
+    initial: (ViewSpec, ViewSpec),
+    initial_mu: f64,
+    refined: (ViewSpec, ViewSpec),
+    estimate: PairEstimate,
+}
+
 /// One kept view pair while the run is in progress.
 struct Kept {
     t: usize,
@@ -275,7 +288,7 @@ impl Miner {
     }
 
     /// Mines one video unless `stop` is set meanwhile: then it returns [`MineError::Stopped`]
-    /// within one frame pair's search (or one frame pair's coarse pass).
+    /// within one batch of model calls (or one frame pair's coarse pass).
     pub fn mine_until(
         &mut self,
         video: &Path,
@@ -341,9 +354,9 @@ impl Miner {
             });
             let before = summary.window_calls;
             let plans = self.plan_batch(&mut frames, &signatures, &batch, budget, &mut summary, &stopped)?;
-            for ((t, u), combinations) in batch.into_iter().zip(plans) {
-                stopped()?;
-                let found = self.search_frame_pair(&mut frames, (t, u), combinations, FoundBy::Window, &mut summary)?;
+            stopped()?;
+            let planned: Vec<_> = batch.into_iter().zip(plans).collect();
+            for found in self.search_frame_pairs(&mut frames, &planned, FoundBy::Window, &mut summary, &stopped)? {
                 counters.pairs_kept += found.len();
                 kept.extend(found);
             }
@@ -379,9 +392,12 @@ impl Miner {
                         &mut summary,
                         &stopped,
                     )?;
-                    let combinations = plan.into_iter().next().unwrap_or_default();
-                    let found =
-                        self.search_frame_pair(&mut frames, (t, u), combinations, FoundBy::Propagation, &mut summary)?;
+                    let planned = [((t, u), plan.into_iter().next().unwrap_or_default())];
+                    let found = self
+                        .search_frame_pairs(&mut frames, &planned, FoundBy::Propagation, &mut summary, &stopped)?
+                        .into_iter()
+                        .flatten()
+                        .collect::<Vec<_>>();
                     if !found.is_empty() {
                         edges.insert((t, u));
                         new_edges = true;
@@ -475,18 +491,28 @@ impl Miner {
             .collect())
     }
 
-    /// Evaluates the planned view combinations of frames t < u, refines, scales and filters.
-    fn search_frame_pair(
+    /// Evaluates the planned view combinations of each frame pair (t < u) of a batch, refines,
+    /// scales and filters; returns what each frame pair keeps, in the batch's order. The
+    /// batch's first calls go to the model as one batch, and so does each round of all their
+    /// refinements: a new frame's frame pairs together fill the cores or a GPU batch where one
+    /// frame pair's few calls cannot. What a frame pair keeps does not depend on the others in
+    /// its batch, since a model's batch gives what its pairs give one at a time.
+    fn search_frame_pairs(
         &mut self,
         frames: &mut Frames,
-        (t, u): (usize, usize),
-        combinations: Vec<(usize, usize)>,
+        planned: &[PlannedFramePair],
         found_by: FoundBy,
         summary: &mut Summary,
-    ) -> Result<Vec<Kept>, MineError> {
-        let views = combination_views(frames, (t, u), &self.specs, &combinations)?;
+        stopped: &dyn Fn() -> Result<(), MineError>,
+    ) -> Result<Vec<Vec<Kept>>, MineError> {
+        let mut views = Vec::new();
+        for (frame_pair, combinations) in planned {
+            views.extend(combination_views(frames, *frame_pair, &self.specs, combinations)?);
+        }
         let pairs: Vec<(&View, &View)> = views.iter().map(|(a, b)| (a, b)).collect();
         let estimates = self.model.estimate_batch(&pairs)?;
+        drop(pairs);
+        drop(views);
         summary.model_calls += estimates.len();
         match found_by {
             FoundBy::Window => summary.window_calls += estimates.len(),
@@ -494,26 +520,32 @@ impl Miner {
         }
         // Refine every overlapping combination first: the camera-height prior pools the floor
         // seen by all of a frame pair's view pairs.
+        let mut estimates = estimates.into_iter();
         let (mut to_refine, mut starts) = (Vec::new(), Vec::new());
-        for ((i, j), estimate) in combinations.into_iter().zip(estimates) {
-            let passed = self.passes(&estimate);
-            if let Some(trace) = &mut self.trace {
-                trace(Trace::Estimated {
-                    frames: (t, u),
-                    combination: (i, j),
-                    mu: estimate.confidence,
-                    passed,
-                });
-            }
-            let initial = (self.specs[i], self.specs[j]);
-            if passed || self.is_near_miss(&estimate, &initial.1) {
-                to_refine.push((i, j, initial, estimate.confidence, passed));
-                starts.push((initial, estimate));
+        for (k, (frame_pair, combinations)) in planned.iter().enumerate() {
+            // `zip` asks the combinations first, so the estimates stay aligned across frame pairs.
+            for (&(i, j), estimate) in combinations.iter().zip(estimates.by_ref()) {
+                let passed = self.passes(&estimate);
+                if let Some(trace) = &mut self.trace {
+                    trace(Trace::Estimated {
+                        frames: *frame_pair,
+                        combination: (i, j),
+                        mu: estimate.confidence,
+                        passed,
+                    });
+                }
+                let initial = (self.specs[i], self.specs[j]);
+                if passed || self.is_near_miss(&estimate, &initial.1) {
+                    to_refine.push((k, (i, j), estimate.confidence, passed));
+                    starts.push((*frame_pair, initial, estimate));
+                }
             }
         }
-        let refined = self.refine_all(frames, t, u, starts)?;
-        let mut overlapping = Vec::new();
-        for ((i, j, initial, initial_mu, passed), (refined, estimate, calls)) in to_refine.into_iter().zip(refined) {
+        stopped()?;
+        let refined = self.refine_all(frames, starts, stopped)?;
+        let mut overlapping: Vec<Vec<Overlapping>> = planned.iter().map(|_| Vec::new()).collect();
+        for ((k, views, initial_mu, passed), (initial, refined, estimate, calls)) in to_refine.into_iter().zip(refined)
+        {
             summary.model_calls += calls;
             match found_by {
                 FoundBy::Window => summary.refinement_calls += calls,
@@ -527,18 +559,48 @@ impl Miner {
             if !passed {
                 summary.rescued += 1;
             }
-            overlapping.push((i, j, initial, initial_mu, refined, estimate));
+            overlapping[k].push(Overlapping {
+                views,
+                initial,
+                initial_mu,
+                refined,
+                estimate,
+            });
         }
+        planned
+            .iter()
+            .zip(overlapping)
+            .map(|((frame_pair, _), overlapping)| self.keep(frames, *frame_pair, overlapping, found_by, summary))
+            .collect()
+    }
+
+    /// Scales a frame pair's overlapping view pairs and keeps those with a metric baseline of
+    /// at least `min_translation_m`.
+    fn keep(
+        &mut self,
+        frames: &mut Frames,
+        (t, u): (usize, usize),
+        overlapping: Vec<Overlapping>,
+        found_by: FoundBy,
+        summary: &mut Summary,
+    ) -> Result<Vec<Kept>, MineError> {
         let floor = FloorFit {
             camera_height_m: self.config.camera_height_m,
             ..FloorFit::default()
         };
         let pool_floor = self.depth.is_none() && self.config.pool_floor_per_frame_pair;
         let pooled = pool_floor
-            .then(|| pooled_floor_scale(overlapping.iter().map(|o| (&o.4.0, &o.5)), &floor))
+            .then(|| pooled_floor_scale(overlapping.iter().map(|o| (&o.refined.0, &o.estimate)), &floor))
             .flatten();
         let mut out = Vec::new();
-        for (i, j, initial, initial_mu, refined, estimate) in overlapping {
+        for Overlapping {
+            views: (i, j),
+            initial,
+            initial_mu,
+            refined,
+            estimate,
+        } in overlapping
+        {
             let scale = if pool_floor {
                 pooled
             } else {
@@ -632,47 +694,53 @@ impl Miner {
         ))
     }
 
-    /// Maximises μ over yaw and pitch of both views of each start within the call budget
-    /// ([`Refinement`]), the searches side by side: each round's calls, one per search, go to
-    /// the model as one batch, which spreads them over the cores (or one GPU batch) where one
-    /// search's calls, each waiting on the last, cannot be. Each search sees only its own
-    /// results, so it ends where it would alone. Returns each start's best views, their
-    /// estimate and the calls it made.
+    /// Maximises μ over yaw and pitch of both views of each start (the frame pair, its views
+    /// and their first estimate) within the call budget ([`Refinement`]), the searches side by
+    /// side: each round's calls, one per search, go to the model as one batch, which spreads
+    /// them over the cores (or one GPU batch) where one search's calls, each waiting on the
+    /// last, cannot be. Each search sees only its own results, so it ends where it would alone.
+    /// Returns each start's views, its best views, their estimate and the calls it made.
     #[allow(clippy::type_complexity)]
     fn refine_all(
         &mut self,
         frames: &mut Frames,
-        t: usize,
-        u: usize,
-        starts: Vec<((ViewSpec, ViewSpec), PairEstimate)>,
-    ) -> Result<Vec<((ViewSpec, ViewSpec), PairEstimate, usize)>, MineError> {
+        starts: Vec<((usize, usize), (ViewSpec, ViewSpec), PairEstimate)>,
+        stopped: &dyn Fn() -> Result<(), MineError>,
+    ) -> Result<Vec<((ViewSpec, ViewSpec), (ViewSpec, ViewSpec), PairEstimate, usize)>, MineError> {
         let budget = if self.config.refine.enabled {
             self.config.refine.max_calls
         } else {
             0
         };
         let step_deg = self.config.refine.step_deg;
-        let mut searches: Vec<Refinement> = starts
+        let mut searches: Vec<((usize, usize), (ViewSpec, ViewSpec), Refinement)> = starts
             .into_iter()
-            .map(|(views, first)| Refinement::new(views, first, step_deg))
+            .map(|(frame_pair, views, first)| (frame_pair, views, Refinement::new(views, first, step_deg)))
             .collect();
         for _ in 0..budget {
             if searches.is_empty() {
                 break;
             }
-            let proposed: Vec<(ViewSpec, ViewSpec)> = searches.iter_mut().map(Refinement::next_views).collect();
+            stopped()?;
+            let proposed: Vec<((usize, usize), (ViewSpec, ViewSpec))> = searches
+                .iter_mut()
+                .map(|(frame_pair, _, search)| (*frame_pair, search.next_views()))
+                .collect();
             let views = proposed
                 .iter()
-                .map(|(a, b)| Ok((frames.view(t, a)?, frames.view(u, b)?)))
+                .map(|((t, u), (a, b))| Ok((frames.view(*t, a)?, frames.view(*u, b)?)))
                 .collect::<Result<Vec<_>, MineError>>()?;
             let pairs: Vec<(&View, &View)> = views.iter().map(|(a, b)| (a, b)).collect();
             let estimates = self.model.estimate_batch(&pairs)?;
-            for ((search, views), estimate) in searches.iter_mut().zip(proposed).zip(estimates) {
+            for ((search, (_, views)), estimate) in searches.iter_mut().zip(proposed).zip(estimates) {
                 let passes = self.passes(&estimate);
-                search.record(views, estimate, passes);
+                search.2.record(views, estimate, passes);
             }
         }
-        Ok(searches.into_iter().map(|s| (s.best_views, s.best, budget)).collect())
+        Ok(searches
+            .into_iter()
+            .map(|(_, initial, s)| (initial, s.best_views, s.best, budget))
+            .collect())
     }
 
     fn rows(&self, frames: Vec<FrameRow>, kept: Vec<Kept>, mut summary: Summary) -> Mined {
@@ -1115,7 +1183,12 @@ mod tests {
                             rotation: turn,
                             translation: Some(nalgebra::Vector3::x()),
                         }),
-                        confidence: 200.0 - off,
+                        // The test panoramas' blue channel is their frame's index: a view
+                        // cut from the wrong frame scores differently.
+                        confidence: 200.0
+                            - off
+                            - 3.0 * f64::from(a.image.get_pixel(0, 0)[2])
+                            - f64::from(b.image.get_pixel(0, 0)[2]),
                         threshold: 20.0,
                         depth_samples: Vec::new(),
                         evidence: Default::default(),
@@ -1126,14 +1199,13 @@ mod tests {
         fn clear_cache(&mut self) {}
     }
 
-    /// Refining a frame pair's combinations side by side, one batch a round, ends each where
-    /// refining it alone does, with the same calls.
-    #[test]
-    fn refinements_side_by_side_end_where_each_alone_does() {
+    /// A miner with the [`Peak`] model and `max_calls` refinement calls, the batch sizes it
+    /// is given, and `count` test panoramas whose blue channel is their frame's index.
+    fn peak_miner(max_calls: usize, count: usize) -> (Miner, Frames, std::sync::Arc<std::sync::Mutex<Vec<usize>>>) {
         let batches = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
         let config = MineConfig {
             refine: config::RefineConfig {
-                max_calls: 6,
+                max_calls,
                 ..Default::default()
             },
             ..Default::default()
@@ -1141,33 +1213,111 @@ mod tests {
         let model = Box::new(Peak {
             batches: batches.clone(),
         });
-        let mut miner = Miner::with_models(config, model, None);
-        let mut frames = Frames::new(2, 8, false).unwrap();
-        for k in 0..2 {
+        let miner = Miner::with_models(config, model, None);
+        let mut frames = Frames::new(count, 8, false).unwrap();
+        for k in 0..count {
             let pano = image::RgbImage::from_fn(128, 64, |x, y| image::Rgb([(x * 2) as u8, (y * 4) as u8, k as u8]));
             frames.push(k, pano).unwrap();
         }
+        (miner, frames, batches)
+    }
+
+    /// Refining a frame pair's combinations side by side, one batch a round, ends each where
+    /// refining it alone does, with the same calls.
+    #[test]
+    fn refinements_side_by_side_end_where_each_alone_does() {
+        let (mut miner, mut frames, batches) = peak_miner(6, 2);
         let specs = miner.specs.clone();
-        let starts: Vec<((ViewSpec, ViewSpec), PairEstimate)> = [(0, 0), (0, 1), (2, 1)]
+        let starts: Vec<_> = [(0, 0), (0, 1), (2, 1)]
             .into_iter()
             .map(|(i, j)| {
                 let views = (frames.view(0, &specs[i]).unwrap(), frames.view(1, &specs[j]).unwrap());
                 let first = miner.model.estimate(&views.0, &views.1).unwrap();
-                ((specs[i], specs[j]), first)
+                ((0, 1), (specs[i], specs[j]), first)
             })
             .collect();
+        let going = || Ok(());
         batches.lock().unwrap().clear();
-        let together = miner.refine_all(&mut frames, 0, 1, starts.clone()).unwrap();
+        let together = miner.refine_all(&mut frames, starts.clone(), &going).unwrap();
         assert_eq!(*batches.lock().unwrap(), vec![3; 6], "one batch of all three a round");
         for (start, side_by_side) in starts.into_iter().zip(together) {
-            let alone = miner.refine_all(&mut frames, 0, 1, vec![start.clone()]).unwrap();
+            let alone = miner.refine_all(&mut frames, vec![start.clone()], &going).unwrap();
             assert_eq!(alone, vec![side_by_side.clone()]);
-            assert_eq!(side_by_side.2, 6);
+            assert_eq!(side_by_side.0, start.1, "the start's views come back with it");
+            assert_eq!(side_by_side.3, 6);
             assert!(
-                side_by_side.1.confidence > start.1.confidence,
+                side_by_side.2.confidence > start.2.confidence,
                 "refinement improved nothing"
             );
         }
+    }
+
+    /// The frame pairs a new frame brings share its model batches, one for their first calls
+    /// and one a round of refinement, and each keeps what it keeps searched alone.
+    #[test]
+    fn frame_pairs_batched_together_keep_what_each_keeps_alone() {
+        let (mut miner, mut frames, batches) = peak_miner(3, 3);
+        let planned = vec![
+            ((0, 2), vec![(0, 0), (1, 2)]),
+            ((1, 2), vec![]),
+            ((0, 1), vec![(3, 3), (0, 1), (2, 1)]),
+        ];
+        let going = || Ok(());
+        let described = |found: &[Kept]| {
+            found
+                .iter()
+                .map(|k| {
+                    let angles = (
+                        k.refined.0.yaw_deg,
+                        k.refined.0.pitch_deg,
+                        k.refined.1.yaw_deg,
+                        k.refined.1.pitch_deg,
+                    );
+                    (
+                        k.t,
+                        k.u,
+                        k.view_a,
+                        k.view_b,
+                        angles,
+                        k.estimate.confidence,
+                        k.initial_mu,
+                    )
+                })
+                .collect::<Vec<_>>()
+        };
+        let mut summary = Summary::default();
+        let together = miner
+            .search_frame_pairs(&mut frames, &planned, FoundBy::Window, &mut summary, &going)
+            .unwrap();
+        assert_eq!(
+            *batches.lock().unwrap(),
+            vec![5, 5, 5, 5],
+            "one first batch, one a refinement round"
+        );
+        assert_eq!(together.len(), 3);
+        assert_eq!((summary.window_calls, summary.refinement_calls), (5, 15));
+        for (one, found) in planned.iter().zip(&together) {
+            assert_eq!(found.len(), one.1.len(), "the peak model passes every combination");
+            let alone = miner
+                .search_frame_pairs(
+                    &mut frames,
+                    std::slice::from_ref(one),
+                    FoundBy::Window,
+                    &mut Summary::default(),
+                    &going,
+                )
+                .unwrap();
+            assert_eq!(
+                described(&alone.into_iter().flatten().collect::<Vec<_>>()),
+                described(found),
+                "{:?}",
+                one.0
+            );
+        }
+        // A stop is heeded between the batch's rounds.
+        let stop = || Err(MineError::Stopped);
+        let stopped = miner.search_frame_pairs(&mut frames, &planned, FoundBy::Window, &mut Summary::default(), &stop);
+        assert!(matches!(stopped, Err(MineError::Stopped)));
     }
 
     /// The coarse estimator takes its guided second look below `coarse_second_look_below`

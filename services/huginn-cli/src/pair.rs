@@ -97,8 +97,8 @@ fn views(args: &PairArgs) -> anyhow::Result<[(View, serde_json::Value); 2]> {
         }
         ([_], None) => bail!("one input must be a video with --at T1,T2 (or give two images)"),
         ([a, b], None) => {
-            let load = |p: &PathBuf| load_image(p).with_context(|| format!("reading {}", p.display()));
-            let (ia, ib) = (load(a)?, load(b)?);
+            // The media error names the file and what is wrong with it.
+            let (ia, ib) = (load_image(a)?, load_image(b)?);
             let mut out = Vec::new();
             for (k, (path, image, y, p)) in [(a, ia, yaw.map(|y| y.0), pitch.0), (b, ib, yaw.map(|y| y.1), pitch.1)]
                 .into_iter()

@@ -271,6 +271,12 @@ fn pair_refuses_bad_requests_with_the_reason() {
         let message = String::from_utf8_lossy(&out.stderr);
         assert!(message.contains(says), "{args:?}: {message}");
     }
+    // A file that is no image is named once, with what is wrong with it.
+    let out = huginn(&["pair", &video, &b, "--fov", "90"]);
+    assert!(!out.status.success());
+    let message = String::from_utf8_lossy(&out.stderr);
+    assert!(message.contains("cannot decode image"), "{message}");
+    assert_eq!(message.matches("lhc_tunnel_pano.webm").count(), 1, "{message}");
 }
 
 #[test]
