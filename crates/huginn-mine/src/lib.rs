@@ -536,15 +536,14 @@ impl Miner {
                 }
                 let initial = (self.specs[i], self.specs[j]);
                 if passed || self.is_near_miss(&estimate, &initial.1) {
-                    to_refine.push((k, (i, j), estimate.confidence, passed));
+                    to_refine.push((k, (i, j), initial, estimate.confidence, passed));
                     starts.push((*frame_pair, initial, estimate));
                 }
             }
         }
-        stopped()?;
         let refined = self.refine_all(frames, starts, stopped)?;
         let mut overlapping: Vec<Vec<Overlapping>> = planned.iter().map(|_| Vec::new()).collect();
-        for ((k, views, initial_mu, passed), (initial, refined, estimate, calls)) in to_refine.into_iter().zip(refined)
+        for ((k, views, initial, initial_mu, passed), (refined, estimate, calls)) in to_refine.into_iter().zip(refined)
         {
             summary.model_calls += calls;
             match found_by {
@@ -699,23 +698,23 @@ impl Miner {
     /// side: each round's calls, one per search, go to the model as one batch, which spreads
     /// them over the cores (or one GPU batch) where one search's calls, each waiting on the
     /// last, cannot be. Each search sees only its own results, so it ends where it would alone.
-    /// Returns each start's views, its best views, their estimate and the calls it made.
+    /// Returns each start's best views, their estimate and the calls it made.
     #[allow(clippy::type_complexity)]
     fn refine_all(
         &mut self,
         frames: &mut Frames,
         starts: Vec<((usize, usize), (ViewSpec, ViewSpec), PairEstimate)>,
         stopped: &dyn Fn() -> Result<(), MineError>,
-    ) -> Result<Vec<((ViewSpec, ViewSpec), (ViewSpec, ViewSpec), PairEstimate, usize)>, MineError> {
+    ) -> Result<Vec<((ViewSpec, ViewSpec), PairEstimate, usize)>, MineError> {
         let budget = if self.config.refine.enabled {
             self.config.refine.max_calls
         } else {
             0
         };
         let step_deg = self.config.refine.step_deg;
-        let mut searches: Vec<((usize, usize), (ViewSpec, ViewSpec), Refinement)> = starts
+        let mut searches: Vec<((usize, usize), Refinement)> = starts
             .into_iter()
-            .map(|(frame_pair, views, first)| (frame_pair, views, Refinement::new(views, first, step_deg)))
+            .map(|(frame_pair, views, first)| (frame_pair, Refinement::new(views, first, step_deg)))
             .collect();
         for _ in 0..budget {
             if searches.is_empty() {
@@ -724,7 +723,7 @@ impl Miner {
             stopped()?;
             let proposed: Vec<((usize, usize), (ViewSpec, ViewSpec))> = searches
                 .iter_mut()
-                .map(|(frame_pair, _, search)| (*frame_pair, search.next_views()))
+                .map(|(frame_pair, search)| (*frame_pair, search.next_views()))
                 .collect();
             let views = proposed
                 .iter()
@@ -732,14 +731,14 @@ impl Miner {
                 .collect::<Result<Vec<_>, MineError>>()?;
             let pairs: Vec<(&View, &View)> = views.iter().map(|(a, b)| (a, b)).collect();
             let estimates = self.model.estimate_batch(&pairs)?;
-            for ((search, (_, views)), estimate) in searches.iter_mut().zip(proposed).zip(estimates) {
+            for (((_, search), (_, views)), estimate) in searches.iter_mut().zip(proposed).zip(estimates) {
                 let passes = self.passes(&estimate);
-                search.2.record(views, estimate, passes);
+                search.record(views, estimate, passes);
             }
         }
         Ok(searches
             .into_iter()
-            .map(|(_, initial, s)| (initial, s.best_views, s.best, budget))
+            .map(|(_, s)| (s.best_views, s.best, budget))
             .collect())
     }
 
@@ -1243,10 +1242,9 @@ mod tests {
         for (start, side_by_side) in starts.into_iter().zip(together) {
             let alone = miner.refine_all(&mut frames, vec![start.clone()], &going).unwrap();
             assert_eq!(alone, vec![side_by_side.clone()]);
-            assert_eq!(side_by_side.0, start.1, "the start's views come back with it");
-            assert_eq!(side_by_side.3, 6);
+            assert_eq!(side_by_side.2, 6);
             assert!(
-                side_by_side.2.confidence > start.2.confidence,
+                side_by_side.1.confidence > start.2.confidence,
                 "refinement improved nothing"
             );
         }
@@ -1267,18 +1265,14 @@ mod tests {
             found
                 .iter()
                 .map(|k| {
-                    let angles = (
-                        k.refined.0.yaw_deg,
-                        k.refined.0.pitch_deg,
-                        k.refined.1.yaw_deg,
-                        k.refined.1.pitch_deg,
-                    );
+                    let angles = |(a, b): (ViewSpec, ViewSpec)| (a.yaw_deg, a.pitch_deg, b.yaw_deg, b.pitch_deg);
                     (
                         k.t,
                         k.u,
                         k.view_a,
                         k.view_b,
-                        angles,
+                        angles(k.initial),
+                        angles(k.refined),
                         k.estimate.confidence,
                         k.initial_mu,
                     )
@@ -1298,6 +1292,10 @@ mod tests {
         assert_eq!((summary.window_calls, summary.refinement_calls), (5, 15));
         for (one, found) in planned.iter().zip(&together) {
             assert_eq!(found.len(), one.1.len(), "the peak model passes every combination");
+            for k in found {
+                let initial = (miner.specs[k.view_a], miner.specs[k.view_b]);
+                assert_eq!(k.initial, initial, "a kept pair's initial views are its combination's");
+            }
             let alone = miner
                 .search_frame_pairs(
                     &mut frames,
