@@ -247,7 +247,11 @@ pub struct MineConfig {
     /// L: frames t < u are paired when u − t < window (in sampled frames).
     pub window: usize,
     pub search: SearchMode,
-    /// Prefilter: full model calls per frame pair, on average over the video.
+    /// Prefilter: full model calls per frame pair, on average over the video. 4 of the 16
+    /// combinations is the prefilter's goal of a quarter of exhaustive mode's calls. More buys
+    /// recall: at 5 (0.31 of the calls) the nine calibration scenes found 347 of 376 true
+    /// pairs (0.923) against 337, the nine held-out ones 349 of 372 (0.938) against 341, at
+    /// precision 0.975 and 0.978.
     pub prefilter_keep: usize,
     pub prefilter: PrefilterConfig,
     /// `sift`, `dust3r:…` (see huginn_pair::spec).

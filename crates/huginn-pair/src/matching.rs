@@ -12,8 +12,15 @@
 //! their square roots and the ratio test are then bit for bit those of the matcher.
 //! `cargo bench -p huginn-pair --bench matching` times both on real views and checks that they
 //! agree.
+//!
+//! The matrix is computed a block of columns at a time and each block scanned while it is
+//! still in the cache, eight rows at a time with SIMD (`wide`, portable: SSE or AVX on x86,
+//! NEON on ARM), keeping every row's and column's nearest two without branches. Why: once the
+//! product was fast, reading the nearest two off it, one entry and two branches at a time, took
+//! as long again; on the bench's views the scan's rewrite took a pair from 11.6 to 7.5 ms.
 
 use nalgebra::{DMatrix, DMatrixView};
+use wide::f32x8;
 
 /// Entries of one descriptor.
 pub const DESCRIPTOR_LEN: usize = 128;
@@ -27,22 +34,6 @@ struct NearestTwo {
 }
 
 impl NearestTwo {
-    const NONE: Self = Self {
-        best: f32::INFINITY,
-        second: f32::INFINITY,
-        index: usize::MAX,
-    };
-
-    fn offer(&mut self, squared: f32, index: usize) {
-        if squared < self.best {
-            self.second = self.best;
-            self.best = squared;
-            self.index = index;
-        } else if squared < self.second {
-            self.second = squared;
-        }
-    }
-
     /// The nearest, when it passes Lowe's ratio test on the distances (not their squares, so
     /// that the comparison is the matcher's own).
     fn passing(&self, ratio: f32) -> Option<usize> {
@@ -50,20 +41,136 @@ impl NearestTwo {
     }
 }
 
-/// Every dot product between the descriptors of `a` (rows) and of `b` (columns), each
-/// `DESCRIPTOR_LEN` floats one after the other, and every descriptor's squared norm.
-fn products(a: &[f32], b: &[f32]) -> (DMatrix<f32>, Vec<f32>, Vec<f32>) {
-    let (n, m) = (a.len() / DESCRIPTOR_LEN, b.len() / DESCRIPTOR_LEN);
-    // Column-major views with one descriptor a column, so no descriptor is copied to read it.
-    let a = DMatrixView::from_slice(a, DESCRIPTOR_LEN, n);
-    let b = DMatrixView::from_slice(b, DESCRIPTOR_LEN, m);
-    let norms = |d: &DMatrixView<f32>| -> Vec<f32> { d.column_iter().map(|c| c.norm_squared()).collect() };
-    (a.transpose() * b, norms(&a), norms(&b))
+/// Columns of the distance matrix computed and scanned at a time. Why: the whole matrix of two
+/// 2,000-keypoint views is 16 MiB, which the product wrote out to memory and the scan read
+/// back; a block of 2,000 rows by 64 columns (512 KiB) stays in the cache between the two.
+const COLUMNS_A_BLOCK: usize = 64;
+
+/// Rows of a column scanned side by side, one SIMD vector. The nearest two of a column are
+/// kept per lane (lane `l` sees rows `l`, `l + LANES`, …, in order) and merged at the
+/// column's end, so that the scan has no dependency from one row to the next.
+const LANES: usize = 8;
+
+/// [`NearestTwo`] for many descriptors, one array per field, so that a block's scan updates
+/// [`LANES`] of them at once. Indices are carried as `f32` (exact below 2²⁴), the distances'
+/// own width, so that one mask selects both.
+struct NearestTwoOfEach {
+    best: Vec<f32>,
+    second: Vec<f32>,
+    index: Vec<f32>,
+}
+
+impl NearestTwoOfEach {
+    fn new(len: usize) -> Self {
+        Self {
+            best: vec![f32::INFINITY; len],
+            second: vec![f32::INFINITY; len],
+            index: vec![f32::INFINITY; len],
+        }
+    }
+
+    fn get(&self, k: usize) -> NearestTwo {
+        NearestTwo {
+            best: self.best[k],
+            second: self.second[k],
+            index: self.index[k] as usize,
+        }
+    }
+}
+
+/// The lesser of two distances; no NaN reaches the scan.
+#[inline(always)]
+fn lesser(a: f32, b: f32) -> f32 {
+    if a < b { a } else { b }
+}
+
+/// Offers one squared distance to a nearest two: where `squared` is strictly nearer than the
+/// nearest, the nearest becomes the second and `squared` the nearest (so a tie keeps the first
+/// index); otherwise the second becomes the nearer of itself and `squared`. [`offer_lanes`] is
+/// the same for [`LANES`] at once.
+#[inline(always)]
+fn offer(best: &mut f32, second: &mut f32, index: &mut f32, squared: f32, at: f32) {
+    if squared < *best {
+        (*second, *best, *index) = (*best, squared, at);
+    } else {
+        *second = lesser(*second, squared);
+    }
+}
+
+/// [`offer`] lane by lane, without branches: the second becomes the lesser of itself and the
+/// greater of the nearest and `squared`, which is the old nearest where `squared` beats it.
+#[inline(always)]
+fn offer_lanes(best: &mut f32x8, second: &mut f32x8, index: &mut f32x8, squared: f32x8, at: f32x8) {
+    let nearer = squared.simd_lt(*best);
+    *second = second.fast_min(best.fast_max(squared));
+    *index = nearer.select(at, *index);
+    *best = best.fast_min(squared);
+}
+
+/// Offers every distance of column `j` (`dots` holds its dot products, row by row) to its row's
+/// nearest two in `of_rows`, and returns the column's own nearest two: what offering its
+/// entries one by one, in row order, would keep.
+fn scan_column(dots: &[f32], norms_a: &[f32], norm_b: f32, j: f32, of_rows: &mut NearestTwoOfEach) -> NearestTwo {
+    // Exact for SIFT's whole-number entries; the clamp guards other descriptors, whose
+    // expansion may round a little below zero.
+    let squared = |dot: f32, norm_a: f32| -> f32 { (norm_a + norm_b - 2.0 * dot).max(0.0) };
+    let load = |values: &[f32], first: usize| f32x8::new(values[first..first + LANES].try_into().expect("one vector"));
+    let store = |values: &mut [f32], first: usize, lanes: f32x8| {
+        values[first..first + LANES].copy_from_slice(&lanes.to_array());
+    };
+    let (norm_b_lanes, two, j_lanes) = (f32x8::splat(norm_b), f32x8::splat(2.0), f32x8::splat(j));
+    let mut best = f32x8::splat(f32::INFINITY);
+    let mut second = f32x8::splat(f32::INFINITY);
+    let mut index = f32x8::splat(f32::INFINITY);
+    let mut rows = f32x8::new([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]);
+    let full = dots.len() / LANES * LANES;
+    for first in (0..full).step_by(LANES) {
+        let s = (load(norms_a, first) + norm_b_lanes - two * load(dots, first)).fast_max(f32x8::ZERO);
+        let mut row_best = load(&of_rows.best, first);
+        let mut row_second = load(&of_rows.second, first);
+        let mut row_index = load(&of_rows.index, first);
+        offer_lanes(&mut row_best, &mut row_second, &mut row_index, s, j_lanes);
+        store(&mut of_rows.best, first, row_best);
+        store(&mut of_rows.second, first, row_second);
+        store(&mut of_rows.index, first, row_index);
+        offer_lanes(&mut best, &mut second, &mut index, s, rows);
+        rows += f32x8::splat(LANES as f32);
+    }
+    let (mut best, mut second, mut index) = (best.to_array(), second.to_array(), index.to_array());
+    for i in full..dots.len() {
+        let (l, s) = (i - full, squared(dots[i], norms_a[i]));
+        offer(
+            &mut of_rows.best[i],
+            &mut of_rows.second[i],
+            &mut of_rows.index[i],
+            s,
+            j,
+        );
+        offer(&mut best[l], &mut second[l], &mut index[l], s, i as f32);
+    }
+    // The column's nearest is the least of the lanes' (the first row on a tie, as in row
+    // order); its second is the least of everything else: the chosen lane's second and the
+    // other lanes' nearest.
+    let nearest = best.iter().copied().fold(f32::INFINITY, lesser);
+    let chosen = (0..LANES)
+        .filter(|&l| best[l] == nearest)
+        .map(|l| index[l])
+        .fold(f32::INFINITY, lesser);
+    let second_nearest = (0..LANES).fold(f32::INFINITY, |s, l| {
+        let s = lesser(s, second[l]);
+        if index[l] == chosen { s } else { lesser(s, best[l]) }
+    });
+    NearestTwo {
+        best: nearest,
+        second: second_nearest,
+        index: chosen as usize,
+    }
 }
 
 /// The pairs `(i, j)` where descriptor `i` of `a` and descriptor `j` of `b` are each other's
 /// nearest and both pass the ratio test (`nearest < ratio × second nearest`). A descriptor
-/// whose nearest two are equally near passes in neither direction.
+/// whose nearest two are equally near passes in neither direction. Every distance comes from
+/// the expansion above, a block of `b`'s descriptors at a time ([`COLUMNS_A_BLOCK`]).
 pub fn mutual_matches(a: &[f32], b: &[f32], ratio: f32) -> Vec<(usize, usize)> {
     assert!(
         a.len().is_multiple_of(DESCRIPTOR_LEN) && b.len().is_multiple_of(DESCRIPTOR_LEN),
@@ -73,23 +180,34 @@ pub fn mutual_matches(a: &[f32], b: &[f32], ratio: f32) -> Vec<(usize, usize)> {
     if n < 2 || m < 2 {
         return Vec::new();
     }
-    let (dots, norms_a, norms_b) = products(a, b);
-    let mut of_a = vec![NearestTwo::NONE; n];
-    let mut of_b = vec![NearestTwo::NONE; m];
-    for ((j, column), nearest_of_j) in dots.column_iter().enumerate().zip(of_b.iter_mut()) {
-        for (i, ((&dot, norm_a), nearest_of_i)) in column.iter().zip(&norms_a).zip(of_a.iter_mut()).enumerate() {
-            // Exact for SIFT's whole-number entries; the clamp guards other descriptors, whose
-            // expansion may round a little below zero.
-            let squared = (norm_a + norms_b[j] - 2.0 * dot).max(0.0);
-            nearest_of_i.offer(squared, j);
-            nearest_of_j.offer(squared, i);
+    // Column-major views with one descriptor a column, so no descriptor of b is copied to
+    // read it; a's are transposed once into rows for the product.
+    let a = DMatrixView::from_slice(a, DESCRIPTOR_LEN, n);
+    let norms = |d: &DMatrixView<f32>| -> Vec<f32> { d.column_iter().map(|c| c.norm_squared()).collect() };
+    let norms_a = norms(&a);
+    let rows_of_a = a.transpose();
+    let mut of_a = NearestTwoOfEach::new(n);
+    let mut of_b = Vec::with_capacity(m);
+    let mut dots = DMatrix::<f32>::zeros(n, COLUMNS_A_BLOCK);
+    for first in (0..m).step_by(COLUMNS_A_BLOCK) {
+        let width = COLUMNS_A_BLOCK.min(m - first);
+        let block = DMatrixView::from_slice(
+            &b[first * DESCRIPTOR_LEN..(first + width) * DESCRIPTOR_LEN],
+            DESCRIPTOR_LEN,
+            width,
+        );
+        let norms_b = norms(&block);
+        let mut products = dots.columns_mut(0, width);
+        products.gemm(1.0, &rows_of_a, &block, 0.0);
+        for (k, column) in products.column_iter().enumerate() {
+            let column = column.as_slice();
+            of_b.push(scan_column(column, &norms_a, norms_b[k], (first + k) as f32, &mut of_a));
         }
     }
     let backward: Vec<Option<usize>> = of_b.iter().map(|nearest| nearest.passing(ratio)).collect();
-    of_a.iter()
-        .enumerate()
-        .filter_map(|(i, nearest)| {
-            let j = nearest.passing(ratio)?;
+    (0..n)
+        .filter_map(|i| {
+            let j = of_a.get(i).passing(ratio)?;
             (backward[j] == Some(i)).then_some((i, j))
         })
         .collect()
@@ -148,11 +266,13 @@ mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(48))]
+        /// Up to 200 descriptors a side: several vectors of rows and a tail, and up to four
+        /// blocks of columns; repeated prototypes with no noise give exact ties.
         #[test]
         fn the_matches_are_opencvs_brute_force_ones(
             prototypes in prop::collection::vec(prop::collection::vec(any::<u8>(), DESCRIPTOR_LEN), 1..6),
             picks in prop::collection::vec((0usize..6, 0u8..40, any::<u8>()), 1..12),
-            (n, m) in (0usize..90, 0usize..90),
+            (n, m) in (0usize..200, 0usize..200),
             ratio in prop::sample::select(vec![0.6f32, 0.8, 0.85, 0.95, 1.0]),
         ) {
             let a = descriptors(n, &prototypes, &picks);
