@@ -84,21 +84,11 @@ fn lesser(a: f32, b: f32) -> f32 {
     if a < b { a } else { b }
 }
 
-/// Offers one squared distance to a nearest two: where `squared` is strictly nearer than the
-/// nearest, the nearest becomes the second and `squared` the nearest (so a tie keeps the first
-/// index); otherwise the second becomes the nearer of itself and `squared`. [`offer_lanes`] is
-/// the same for [`LANES`] at once.
-#[inline(always)]
-fn offer(best: &mut f32, second: &mut f32, index: &mut f32, squared: f32, at: f32) {
-    if squared < *best {
-        (*second, *best, *index) = (*best, squared, at);
-    } else {
-        *second = lesser(*second, squared);
-    }
-}
-
-/// [`offer`] lane by lane, without branches: the second becomes the lesser of itself and the
-/// greater of the nearest and `squared`, which is the old nearest where `squared` beats it.
+/// Offers one squared distance a lane to [`LANES`] nearest twos, without branches: where
+/// `squared` is strictly nearer than the nearest, the nearest becomes the second and `squared`
+/// the nearest (so a tie keeps the first index); otherwise the second becomes the nearer of
+/// itself and `squared`. Both at once: the second becomes the lesser of itself and the greater
+/// of the nearest and `squared`.
 #[inline(always)]
 fn offer_lanes(best: &mut f32x8, second: &mut f32x8, index: &mut f32x8, squared: f32x8, at: f32x8) {
     let nearer = squared.simd_lt(*best);
@@ -107,13 +97,11 @@ fn offer_lanes(best: &mut f32x8, second: &mut f32x8, index: &mut f32x8, squared:
     *best = best.fast_min(squared);
 }
 
-/// Offers every distance of column `j` (`dots` holds its dot products, row by row) to its row's
-/// nearest two in `of_rows`, and returns the column's own nearest two: what offering its
-/// entries one by one, in row order, would keep.
+/// Offers every distance of column `j` (`dots` holds its dot products, row by row, padded to
+/// whole vectors by rows whose norm is infinite) to its row's nearest two in `of_rows`, and
+/// returns the column's own nearest two: what offering its entries one by one, in row order,
+/// would keep.
 fn scan_column(dots: &[f32], norms_a: &[f32], norm_b: f32, j: f32, of_rows: &mut NearestTwoOfEach) -> NearestTwo {
-    // Exact for SIFT's whole-number entries; the clamp guards other descriptors, whose
-    // expansion may round a little below zero.
-    let squared = |dot: f32, norm_a: f32| -> f32 { (norm_a + norm_b - 2.0 * dot).max(0.0) };
     let load = |values: &[f32], first: usize| f32x8::new(values[first..first + LANES].try_into().expect("one vector"));
     let store = |values: &mut [f32], first: usize, lanes: f32x8| {
         values[first..first + LANES].copy_from_slice(&lanes.to_array());
@@ -123,8 +111,10 @@ fn scan_column(dots: &[f32], norms_a: &[f32], norm_b: f32, j: f32, of_rows: &mut
     let mut second = f32x8::splat(f32::INFINITY);
     let mut index = f32x8::splat(f32::INFINITY);
     let mut rows = f32x8::new([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]);
-    let full = dots.len() / LANES * LANES;
-    for first in (0..full).step_by(LANES) {
+    for first in (0..dots.len()).step_by(LANES) {
+        // Exact for SIFT's whole-number entries; the clamp guards other descriptors, whose
+        // expansion may round a little below zero. A padding row's distance is infinite, so it
+        // is never nearer and never second.
         let s = (load(norms_a, first) + norm_b_lanes - two * load(dots, first)).fast_max(f32x8::ZERO);
         let mut row_best = load(&of_rows.best, first);
         let mut row_second = load(&of_rows.second, first);
@@ -136,18 +126,7 @@ fn scan_column(dots: &[f32], norms_a: &[f32], norm_b: f32, j: f32, of_rows: &mut
         offer_lanes(&mut best, &mut second, &mut index, s, rows);
         rows += f32x8::splat(LANES as f32);
     }
-    let (mut best, mut second, mut index) = (best.to_array(), second.to_array(), index.to_array());
-    for i in full..dots.len() {
-        let (l, s) = (i - full, squared(dots[i], norms_a[i]));
-        offer(
-            &mut of_rows.best[i],
-            &mut of_rows.second[i],
-            &mut of_rows.index[i],
-            s,
-            j,
-        );
-        offer(&mut best[l], &mut second[l], &mut index[l], s, i as f32);
-    }
+    let (best, second, index) = (best.to_array(), second.to_array(), index.to_array());
     // The column's nearest is the least of the lanes' (the first row on a tie, as in row
     // order); its second is the least of everything else: the chosen lane's second and the
     // other lanes' nearest.
@@ -181,14 +160,18 @@ pub fn mutual_matches(a: &[f32], b: &[f32], ratio: f32) -> Vec<(usize, usize)> {
         return Vec::new();
     }
     // Column-major views with one descriptor a column, so no descriptor of b is copied to
-    // read it; a's are transposed once into rows for the product.
+    // read it; a's are transposed once into rows for the product, padded with zero rows of
+    // infinite norm to whole vectors, so that every column's scan is whole vectors.
     let a = DMatrixView::from_slice(a, DESCRIPTOR_LEN, n);
     let norms = |d: &DMatrixView<f32>| -> Vec<f32> { d.column_iter().map(|c| c.norm_squared()).collect() };
-    let norms_a = norms(&a);
-    let rows_of_a = a.transpose();
-    let mut of_a = NearestTwoOfEach::new(n);
+    let padded = n.div_ceil(LANES) * LANES;
+    let mut norms_a = norms(&a);
+    norms_a.resize(padded, f32::INFINITY);
+    let mut rows_of_a = DMatrix::<f32>::zeros(padded, DESCRIPTOR_LEN);
+    a.transpose_to(&mut rows_of_a.rows_mut(0, n));
+    let mut of_a = NearestTwoOfEach::new(padded);
     let mut of_b = Vec::with_capacity(m);
-    let mut dots = DMatrix::<f32>::zeros(n, COLUMNS_A_BLOCK);
+    let mut dots = DMatrix::<f32>::zeros(padded, COLUMNS_A_BLOCK);
     for first in (0..m).step_by(COLUMNS_A_BLOCK) {
         let width = COLUMNS_A_BLOCK.min(m - first);
         let block = DMatrixView::from_slice(
