@@ -1,5 +1,7 @@
 //! Recall and precision of the default pipeline (the goal test's settings) on 7-s synthetic
-//! scenes, scene by scene and pooled: how the prefilter's settings were calibrated.
+//! scenes, scene by scene and pooled: how the prefilter's settings were calibrated. It also
+//! prints what refinement bought: the median true overlap of the refined pairs' initial
+//! views and of their refined views.
 //!
 //! ```text
 //! cargo run --release --example recall -- street:3 room:3 loop:3 street:5 room:5 loop:5 \
@@ -151,6 +153,7 @@ fn main() -> Result<(), String> {
         return replay(&config, &text).map_err(|e| format!("{path}: {e}"));
     }
     let (mut found, mut truly, mut correct, mut stored, mut calls) = (0, 0, 0, 0, 0);
+    let mut refined_overlaps = Vec::new();
     let mut causes: BTreeMap<String, usize> = BTreeMap::new();
     for (name, kind, seed) in scenes {
         let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
@@ -176,6 +179,17 @@ fn main() -> Result<(), String> {
             r.correct_pairs as f64 / r.stored_pairs.max(1) as f64,
             mined.summary.window_calls
         );
+        let refinement = refinement_overlaps(&truth, &mined);
+        println!(
+            "  refined {} (rescued {}), mean μ gain {:.1}, refinement calls {}; median true overlap of the refined pairs' initial views {:.3}, refined views {:.3}",
+            mined.summary.refined,
+            mined.summary.rescued,
+            mined.summary.mean_mu_gain_from_refinement,
+            mined.summary.refinement_calls,
+            median(refinement.iter().map(|o| o.0).collect()),
+            median(refinement.iter().map(|o| o.1).collect()),
+        );
+        refined_overlaps.extend(refinement);
         (found, truly) = (found + r.true_pairs_found, truly + r.true_pairs);
         (correct, stored) = (correct + r.correct_pairs, stored + r.stored_pairs);
         calls += mined.summary.window_calls;
@@ -205,11 +219,53 @@ fn main() -> Result<(), String> {
         }
     }
     println!(
+        "pooled refinement: {} refined pairs, median true overlap of their initial views {:.3}, refined views {:.3}",
+        refined_overlaps.len(),
+        median(refined_overlaps.iter().map(|o| o.0).collect()),
+        median(refined_overlaps.iter().map(|o| o.1).collect()),
+    );
+    println!(
         "pooled: recall {:.3} ({found} of {truly}), precision {:.3}, window calls {calls}",
         found as f64 / truly.max(1) as f64,
         correct as f64 / stored.max(1) as f64
     );
     Ok(())
+}
+
+/// The true overlap (both ways) of each refined pair's initial views and of its refined views:
+/// what refinement's turns bought.
+fn refinement_overlaps(truth: &huginn_synth::Truth, mined: &Mined) -> Vec<(f64, f64)> {
+    let mut oracle = huginn_synth::oracle::Oracle::new(truth);
+    mined
+        .pairs
+        .iter()
+        .filter(|p| p.refined)
+        .map(|p| {
+            let spec = |a: &huginn_store::Angles| huginn_core::ViewSpec {
+                yaw_deg: a.yaw_deg,
+                pitch_deg: a.pitch_deg,
+                roll_deg: 0.0,
+                fov_deg: p.fov_deg,
+                width: p.size_px,
+                height: p.size_px,
+            };
+            let overlap = |oracle: &mut huginn_synth::oracle::Oracle, a, b| {
+                both_ways(oracle, truth, p.time_a_s, &spec(a), p.time_b_s, &spec(b)).0
+            };
+            (
+                overlap(&mut oracle, &p.initial_a, &p.initial_b),
+                overlap(&mut oracle, &p.a, &p.b),
+            )
+        })
+        .collect()
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
 }
 
 /// Counts, by reason, the true pairs the prefilter missed, and where its window calls went.
