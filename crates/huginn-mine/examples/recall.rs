@@ -21,7 +21,7 @@
 //! `--coarse-threshold`, `--most-calls`, `--keep`) and counts the true pairs whose planned
 //! call exhaustive mode's outcome says would keep them, in seconds rather than a mining run.
 
-use huginn_mine::eval::{both_ways, evaluate, true_pairs};
+use huginn_mine::eval::{both_ways, evaluate, median, true_pairs};
 use huginn_mine::{MineConfig, Mined, Miner, SearchMode, Trace};
 use huginn_store::StoredPair;
 use huginn_synth::{SceneKind, SynthConfig};
@@ -186,8 +186,8 @@ fn main() -> Result<(), String> {
             mined.summary.rescued,
             mined.summary.mean_mu_gain_from_refinement,
             mined.summary.refinement_calls,
-            median(refinement.iter().map(|o| o.0).collect()),
-            median(refinement.iter().map(|o| o.1).collect()),
+            median_or_nan(refinement.iter().map(|o| o.0).collect()),
+            median_or_nan(refinement.iter().map(|o| o.1).collect()),
         );
         refined_overlaps.extend(refinement);
         (found, truly) = (found + r.true_pairs_found, truly + r.true_pairs);
@@ -221,8 +221,8 @@ fn main() -> Result<(), String> {
     println!(
         "pooled refinement: {} refined pairs, median true overlap of their initial views {:.3}, refined views {:.3}",
         refined_overlaps.len(),
-        median(refined_overlaps.iter().map(|o| o.0).collect()),
-        median(refined_overlaps.iter().map(|o| o.1).collect()),
+        median_or_nan(refined_overlaps.iter().map(|o| o.0).collect()),
+        median_or_nan(refined_overlaps.iter().map(|o| o.1).collect()),
     );
     println!(
         "pooled: recall {:.3} ({found} of {truly}), precision {:.3}, window calls {calls}",
@@ -241,14 +241,8 @@ fn refinement_overlaps(truth: &huginn_synth::Truth, mined: &Mined) -> Vec<(f64, 
         .iter()
         .filter(|p| p.refined)
         .map(|p| {
-            let spec = |a: &huginn_store::Angles| huginn_core::ViewSpec {
-                yaw_deg: a.yaw_deg,
-                pitch_deg: a.pitch_deg,
-                roll_deg: 0.0,
-                fov_deg: p.fov_deg,
-                width: p.size_px,
-                height: p.size_px,
-            };
+            let spec =
+                |a: &huginn_store::Angles| huginn_core::ViewSpec::square(a.yaw_deg, a.pitch_deg, p.fov_deg, p.size_px);
             let overlap = |oracle: &mut huginn_synth::oracle::Oracle, a, b| {
                 both_ways(oracle, truth, p.time_a_s, &spec(a), p.time_b_s, &spec(b)).0
             };
@@ -260,12 +254,9 @@ fn refinement_overlaps(truth: &huginn_synth::Truth, mined: &Mined) -> Vec<(f64, 
         .collect()
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+/// [`median`], NaN for no values (a scene with no refined pair).
+fn median_or_nan(v: Vec<f64>) -> f64 {
+    median(v).unwrap_or(f64::NAN)
 }
 
 /// Counts, by reason, the true pairs the prefilter missed, and where its window calls went.

@@ -56,7 +56,8 @@ pub struct Report {
     pub model_calls_per_kept_pair: Option<f64>,
 }
 
-fn median(v: Vec<f64>) -> Option<f64> {
+/// The middle of the sorted values (index `⌊n/2⌋`), as every figure of [`Report`] takes it.
+pub fn median(v: Vec<f64>) -> Option<f64> {
     quantile(v, 0.5)
 }
 
