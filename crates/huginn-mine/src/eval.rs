@@ -173,14 +173,7 @@ pub fn correct_view_pairs(truth: &Truth, mined: &crate::Mined) -> BTreeSet<(u32,
 
 /// A stored pair's two views, as stored (refined).
 fn stored_views(p: &StoredPair) -> (ViewSpec, ViewSpec) {
-    let spec = |yaw_deg: f64, pitch_deg: f64| ViewSpec {
-        yaw_deg,
-        pitch_deg,
-        roll_deg: 0.0,
-        fov_deg: p.fov_deg,
-        width: p.size_px,
-        height: p.size_px,
-    };
+    let spec = |yaw_deg, pitch_deg| ViewSpec::square(yaw_deg, pitch_deg, p.fov_deg, p.size_px);
     (spec(p.a.yaw_deg, p.a.pitch_deg), spec(p.b.yaw_deg, p.b.pitch_deg))
 }
 
