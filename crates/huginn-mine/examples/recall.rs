@@ -1,7 +1,8 @@
 //! Recall and precision of the default pipeline (the goal test's settings) on 7-s synthetic
 //! scenes, scene by scene and pooled: how the prefilter's settings were calibrated. It also
-//! prints what refinement bought: the median true overlap of the refined pairs' initial
-//! views and of their refined views.
+//! prints each scene's median and p90 metric-scale error (the camera-height prior, as in the
+//! goal test), and what refinement bought: the median true overlap of the refined pairs'
+//! initial views and of their refined views.
 //!
 //! ```text
 //! cargo run --release --example recall -- street:3 room:3 loop:3 street:5 room:5 loop:5 \
@@ -172,12 +173,14 @@ fn main() -> Result<(), String> {
         let times: Vec<f64> = mined.frames.iter().map(|f| f.time_s).collect();
         let r = evaluate(&truth, &config, &times, &pairs, Some(mined.summary.model_calls as f64));
         println!(
-            "{name}: recall {:.3} ({} of {}), precision {:.3}, window calls {}",
+            "{name}: recall {:.3} ({} of {}), precision {:.3}, window calls {}, scale error median {:.3}, p90 {:.3}",
             r.true_pairs_found as f64 / r.true_pairs.max(1) as f64,
             r.true_pairs_found,
             r.true_pairs,
             r.correct_pairs as f64 / r.stored_pairs.max(1) as f64,
-            mined.summary.window_calls
+            mined.summary.window_calls,
+            r.median_scale_error.unwrap_or(f64::NAN),
+            r.p90_scale_error.unwrap_or(f64::NAN),
         );
         let refinement = refinement_overlaps(&truth, &mined);
         println!(
