@@ -452,11 +452,59 @@ pub fn relative_heading(a: &[f32], b: &[f32]) -> (f64, f64) {
 /// spec and the estimated `R_b_from_a`: a's optical axis, carried into b's panorama, as an
 /// absolute (yaw, pitch) in degrees for b (+yaw right, +pitch up; roll unchanged).
 pub fn turn_towards(b: &ViewSpec, rotation_b_from_a: &Rotation3<f64>) -> (f64, f64) {
-    let axis: Vector3<f64> = b.pano_from_camera() * (rotation_b_from_a * Vector3::z());
-    let yaw = axis.x.atan2(axis.z).to_degrees();
+    yaw_pitch_of(&(b.pano_from_camera() * (rotation_b_from_a * Vector3::z())))
+}
+
+/// Yaw and pitch (degrees) of a panorama-frame direction, as [`ViewSpec`] measures them.
+fn yaw_pitch_of(direction: &Vector3<f64>) -> (f64, f64) {
+    let yaw = direction.x.atan2(direction.z).to_degrees();
     // The panorama's y points down, so looking up means negative y.
-    let pitch = (-axis.y).atan2(axis.x.hypot(axis.z)).to_degrees();
+    let pitch = (-direction.y).atan2(direction.x.hypot(direction.z)).to_degrees();
     (wrap_deg(yaw), pitch)
+}
+
+/// Fewest samples inside both views for [`turn_towards_shared`] to trust their direction.
+pub const MIN_SHARED_SAMPLES: usize = 8;
+
+/// Where views a and b should face to look at the content they share: the estimate's depth
+/// samples (in a's camera, in the pose's unit) whose points, carried into b by the pose
+/// (`x_b = R·x_a + t`), land inside b's image, and each camera turned towards their
+/// confidence-weighted mean direction seen from its own centre. Returns `((yaw_a, pitch_a),
+/// (yaw_b, pitch_b))`, or `None` with fewer than [`MIN_SHARED_SAMPLES`] such samples.
+///
+/// Why not turn b parallel to a ([`turn_towards`])? That is right only when the baseline is
+/// small next to the depth: frames metres apart, with walls metres off, see their shared
+/// content at different bearings, and two parallel views then share less than before.
+pub fn turn_towards_shared(
+    a: &ViewSpec,
+    b: &ViewSpec,
+    rotation_b_from_a: &Rotation3<f64>,
+    translation: &Vector3<f64>,
+    samples: &[DepthSample],
+) -> Option<((f64, f64), (f64, f64))> {
+    let (ka, kb) = (a.intrinsics(), b.intrinsics());
+    let inside_b = |(x, y): (f64, f64)| x >= 0.0 && y >= 0.0 && x <= b.width as f64 - 1.0 && y <= b.height as f64 - 1.0;
+    let (mut towards_a, mut towards_b, mut count) = (Vector3::zeros(), Vector3::zeros(), 0);
+    for s in samples {
+        if !(s.depth.is_finite() && s.depth > 0.0 && s.confidence > 0.0) {
+            continue;
+        }
+        let in_a = ka.ray(s.u, s.v) * s.depth;
+        let in_b = rotation_b_from_a * in_a + translation;
+        if !kb.project(&in_b).is_some_and(inside_b) {
+            continue;
+        }
+        towards_a += in_a.normalize() * s.confidence;
+        towards_b += in_b.normalize() * s.confidence;
+        count += 1;
+    }
+    if count < MIN_SHARED_SAMPLES || towards_a.norm() < 1e-12 || towards_b.norm() < 1e-12 {
+        return None;
+    }
+    Some((
+        yaw_pitch_of(&(a.pano_from_camera() * towards_a)),
+        yaw_pitch_of(&(b.pano_from_camera() * towards_b)),
+    ))
 }
 
 /// Frame pairs outside the window that propagation should try, most promising first: pairs
@@ -789,6 +837,55 @@ mod tests {
             let a_axis = a.pano_from_camera() * Vector3::z();
             assert!((axis - a_axis).norm() < 1e-9, "{yaw} {pitch}: {new_yaw} {new_pitch}");
         }
+    }
+
+    /// Depth samples in view a (camera at the origin) of panorama-frame points.
+    fn samples_of(a: &ViewSpec, points: &[Vector3<f64>], confidence: f64) -> Vec<DepthSample> {
+        points
+            .iter()
+            .map(|p| {
+                let in_a = a.camera_from_pano() * p;
+                let (u, v) = a.intrinsics().project(&in_a).expect("in front of a");
+                DepthSample {
+                    u,
+                    v,
+                    depth: in_a.z,
+                    confidence,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn turning_towards_shared_content_faces_it_from_each_camera() {
+        // Level panoramas, aligned; b's camera 2 m right of a's. The content both see sits
+        // around (1, 0, 4): 14° right of a, 14° left of b. Points a sees at 63° right, which
+        // b (facing −10°, 90° wide) cannot see, must not pull either view.
+        let (a, b) = (
+            ViewSpec::square(20.0, 0.0, 90.0, 256),
+            ViewSpec::square(-10.0, 0.0, 90.0, 256),
+        );
+        let b_centre = Vector3::new(2.0, 0.0, 0.0);
+        let rotation = b.camera_from_pano() * a.pano_from_camera();
+        let translation = -(b.camera_from_pano() * b_centre);
+        let shared: Vec<Vector3<f64>> = (0..9)
+            .map(|k| Vector3::new(1.0 + 0.05 * (k % 3) as f64 - 0.05, 0.05 * (k / 3) as f64 - 0.05, 4.0))
+            .collect();
+        let a_only: Vec<Vector3<f64>> = (0..9).map(|k| Vector3::new(4.0, 0.1 * k as f64, 2.0)).collect();
+        let mut samples = samples_of(&a, &shared, 1.0);
+        samples.extend(samples_of(&a, &a_only, 5.0));
+        let ((yaw_a, pitch_a), (yaw_b, pitch_b)) =
+            turn_towards_shared(&a, &b, &rotation, &translation, &samples).expect("nine shared samples");
+        let bearing = 1.0f64.atan2(4.0).to_degrees();
+        assert!((yaw_a - bearing).abs() < 0.5, "a's yaw {yaw_a}");
+        assert!((yaw_b + bearing).abs() < 0.5, "b's yaw {yaw_b}");
+        assert!(
+            pitch_a.abs() < 0.5 && pitch_b.abs() < 0.5,
+            "pitches {pitch_a} {pitch_b}"
+        );
+        // Too few shared samples: no direction to trust.
+        let few = samples_of(&a, &shared[..MIN_SHARED_SAMPLES - 1], 1.0);
+        assert_eq!(turn_towards_shared(&a, &b, &rotation, &translation, &few), None);
     }
 
     #[test]

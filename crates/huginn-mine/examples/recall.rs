@@ -1,7 +1,7 @@
 //! Recall and precision of the default pipeline (the goal test's settings) on 7-s synthetic
 //! scenes, scene by scene and pooled: how the prefilter's settings were calibrated. It also
-//! prints each scene's median and p90 metric-scale error (the camera-height prior, as in the
-//! goal test), and what refinement bought: the median true overlap of the refined pairs'
+//! prints each scene's median and p90 metric-scale error (by the camera-height prior, as in the
+//! goal test, or by the depth oracle), and what refinement bought: the median true overlap of the refined pairs'
 //! initial views and of their refined views.
 //!
 //! ```text
@@ -9,7 +9,11 @@
 //!     street:7 room:7 loop:7 [--min-predicted-overlap 0.3] [--coarse-threshold 6] [--most-calls 8] [--threshold τ]
 //!     [--min-cell-contrast 0.01]
 //!     [--coarse-size 224] [--coarse-features 800] [--coarse-second-look-below 20] [--rescue-from 0.5] [--refine-calls 2] [--why]
+//!     [--first-turn parallel|shared_content] [--depth-oracle]
 //! ```
+//!
+//! `--depth-oracle` scales the pairs with a depth model that reads the synthetic truth
+//! ([`TruthDepthOracle`]) rather than with the camera-height prior.
 //!
 //! `--why` also mines each scene in exhaustive mode and says why each true pair the prefilter
 //! missed was missed: the model misses it even when called (exhaustive mode misses it too), or
@@ -22,7 +26,8 @@
 //! `--coarse-threshold`, `--most-calls`, `--keep`) and counts the true pairs whose planned
 //! call exhaustive mode's outcome says would keep them, in seconds rather than a mining run.
 
-use huginn_mine::eval::{both_ways, evaluate, median, true_pairs};
+use huginn_mine::config::FirstTurn;
+use huginn_mine::eval::{TruthDepthOracle, both_ways, evaluate, median, refinement_overlaps, true_pairs};
 use huginn_mine::{MineConfig, Mined, Miner, SearchMode, Trace};
 use huginn_store::StoredPair;
 use huginn_synth::{SceneKind, SynthConfig};
@@ -41,10 +46,18 @@ struct Traced {
     called: BTreeMap<Key, (f64, bool)>,
 }
 
-fn traced_mine(config: &MineConfig, video: &std::path::Path) -> Result<(Mined, Traced), String> {
+/// Mines with the config's model; `truth` given, with the depth oracle reading it as the
+/// depth model (`--depth-oracle`).
+fn traced_mine(
+    config: &MineConfig,
+    video: &std::path::Path,
+    truth: Option<&huginn_synth::Truth>,
+) -> Result<(Mined, Traced), String> {
     let model =
         huginn_pair::spec::load_pair_model(&config.model, huginn_pair::onnx::Device::Cpu).map_err(|e| e.to_string())?;
-    let mut miner = Miner::with_models(config.clone(), model, None);
+    let depth =
+        truth.map(|t| Box::new(TruthDepthOracle::new(t.clone(), config.rate_fps)) as Box<dyn huginn_pair::DepthModel>);
+    let mut miner = Miner::with_models(config.clone(), model, depth);
     let traced = Arc::new(Mutex::new(Traced::default()));
     let sink = traced.clone();
     let combinations = huginn_core::search::all_combinations(config.view_specs().len());
@@ -110,6 +123,7 @@ fn main() -> Result<(), String> {
     };
     let mut scenes = Vec::new();
     let mut why = false;
+    let mut depth_oracle = false;
     let mut dump: Option<(String, std::fs::File)> = None;
     let mut replay_from: Option<String> = None;
     let mut args = std::env::args().skip(1);
@@ -131,6 +145,15 @@ fn main() -> Result<(), String> {
             "--coarse-second-look-below" => config.prefilter.coarse_second_look_below = value(&arg)?,
             "--keep" => config.prefilter_keep = value(&arg)? as usize,
             "--why" => why = true,
+            "--depth-oracle" => depth_oracle = true,
+            "--first-turn" => {
+                let v = args.next().ok_or("--first-turn needs a value")?;
+                config.refine.first_turn = match v.as_str() {
+                    "parallel" => FirstTurn::Parallel,
+                    "shared_content" => FirstTurn::SharedContent,
+                    _ => return Err(format!("--first-turn {v}: expected parallel or shared_content")),
+                };
+            }
             "--replay" => replay_from = Some(args.next().ok_or("--replay needs a file")?),
             "--dump" => {
                 let path = args.next().ok_or("--dump needs a file")?;
@@ -168,7 +191,8 @@ fn main() -> Result<(), String> {
         };
         let truth = huginn_synth::synthesize(&synth, dir.path(), |_, _| {}).map_err(|e| e.to_string())?;
         let video = dir.path().join("video.mp4");
-        let (mined, traced) = traced_mine(&config, &video)?;
+        let oracle = depth_oracle.then_some(&truth);
+        let (mined, traced) = traced_mine(&config, &video, oracle)?;
         let pairs: Vec<StoredPair> = mined.pairs.iter().map(StoredPair::from).collect();
         let times: Vec<f64> = mined.frames.iter().map(|f| f.time_s).collect();
         let r = evaluate(&truth, &config, &times, &pairs, Some(mined.summary.model_calls as f64));
@@ -201,7 +225,7 @@ fn main() -> Result<(), String> {
                 search: SearchMode::Exhaustive,
                 ..config.clone()
             };
-            let (exhaustive, exhaustive_traced) = traced_mine(&exhaustive_config, &video)?;
+            let (exhaustive, exhaustive_traced) = traced_mine(&exhaustive_config, &video, oracle)?;
             let truly = true_pairs(&truth, &config, &times);
             let reasons = explain(&config, &truly, &mined, &traced, &exhaustive, &exhaustive_traced);
             if let Some((path, file)) = &mut dump {
@@ -233,28 +257,6 @@ fn main() -> Result<(), String> {
         correct as f64 / stored.max(1) as f64
     );
     Ok(())
-}
-
-/// The true overlap (both ways) of each refined pair's initial views and of its refined views:
-/// what refinement's turns bought.
-fn refinement_overlaps(truth: &huginn_synth::Truth, mined: &Mined) -> Vec<(f64, f64)> {
-    let mut oracle = huginn_synth::oracle::Oracle::new(truth);
-    mined
-        .pairs
-        .iter()
-        .filter(|p| p.refined)
-        .map(|p| {
-            let spec =
-                |a: &huginn_store::Angles| huginn_core::ViewSpec::square(a.yaw_deg, a.pitch_deg, p.fov_deg, p.size_px);
-            let overlap = |oracle: &mut huginn_synth::oracle::Oracle, a, b| {
-                both_ways(oracle, truth, p.time_a_s, &spec(a), p.time_b_s, &spec(b)).0
-            };
-            (
-                overlap(&mut oracle, &p.initial_a, &p.initial_b),
-                overlap(&mut oracle, &p.a, &p.b),
-            )
-        })
-        .collect()
 }
 
 /// [`median`], NaN for no values (a scene with no refined pair).

@@ -15,6 +15,23 @@ pub enum SearchMode {
     Prefilter,
 }
 
+/// Refinement's first candidate: where to turn the views before the coordinate search.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FirstTurn {
+    /// View b turned parallel to view a by the estimated rotation. Right when the baseline is
+    /// small next to the depth. The default: with the camera-height prior it keeps the floor
+    /// fits that the goals were measured with.
+    Parallel,
+    /// Both views turned towards the content their estimate says they share (the samples
+    /// that land inside both views), each from its own centre; b parallel to a where fewer
+    /// than 8 samples are shared. On the synthetic pools the refined views share a median
+    /// 0.350 and 0.363 of each other rather than 0.294 and 0.300, at the same recall, but with
+    /// the camera-height prior the loops' scale suffers (docs/MEASUREMENTS.md): meant for runs
+    /// with a depth model.
+    SharedContent,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RefineConfig {
@@ -27,6 +44,8 @@ pub struct RefineConfig {
     /// that turns the views towards each other) is refined too, and kept if its refined
     /// views pass. 1 turns this off.
     pub rescue_from_mu_share: f64,
+    /// Where the first refinement call turns the views.
+    pub first_turn: FirstTurn,
 }
 
 impl Default for RefineConfig {
@@ -36,6 +55,7 @@ impl Default for RefineConfig {
             max_calls: 4,
             step_deg: 10.0,
             rescue_from_mu_share: 0.5,
+            first_turn: FirstTurn::Parallel,
         }
     }
 }
@@ -604,5 +624,14 @@ mod tests {
         std::fs::write(&path, "window = 8\n[refine]\nmax_calls = 2\n").unwrap();
         let c = MineConfig::load(&path).unwrap();
         assert_eq!((c.window, c.refine.max_calls, c.refine.enabled), (8, 2, true));
+        assert_eq!(c.refine.first_turn, FirstTurn::Parallel);
+        std::fs::write(&path, "[refine]\nfirst_turn = \"shared_content\"\n").unwrap();
+        assert_eq!(
+            MineConfig::load(&path).unwrap().refine.first_turn,
+            FirstTurn::SharedContent
+        );
+        std::fs::write(&path, "[refine]\nfirst_turn = \"sideways\"\n").unwrap();
+        let e = MineConfig::load(&path).unwrap_err().to_string();
+        assert!(e.contains("sideways") && e.contains("shared_content"), "{e}");
     }
 }

@@ -21,6 +21,35 @@ use nalgebra::{Quaternion as NQuaternion, Rotation3, UnitQuaternion, Vector3};
 use serde::Serialize;
 use std::collections::BTreeSet;
 
+/// A depth model that reads the synthetic truth, for tests and calibration only (its name
+/// says so): the depth-model path measured without weights. A view's source is its sampled
+/// frame's index, sampled at `rate_fps` from the video's start.
+pub struct TruthDepthOracle {
+    truth: Truth,
+    rate_fps: f64,
+}
+
+impl TruthDepthOracle {
+    pub fn new(truth: Truth, rate_fps: f64) -> Self {
+        Self { truth, rate_fps }
+    }
+}
+
+impl huginn_pair::DepthModel for TruthDepthOracle {
+    fn name(&self) -> String {
+        "truth-depth-oracle (test only)".into()
+    }
+
+    fn depth(&mut self, view: &huginn_pair::View) -> Result<huginn_pair::DepthMap, huginn_pair::PairError> {
+        let frame = self.truth.frame_nearest(view.key.source as f64 / self.rate_fps);
+        Ok(huginn_pair::DepthMap {
+            width: view.spec.width,
+            height: view.spec.height,
+            metres: self.truth.depth_view(frame, &view.spec),
+        })
+    }
+}
+
 pub const CORRECT_OVERLAP: f64 = 0.1;
 pub const TRUE_OVERLAP: f64 = 0.3;
 
@@ -152,6 +181,22 @@ pub fn both_ways(
     let forward = oracle.pair(fa, a, fb, b);
     let backward = oracle.pair(fb, b, fa, a);
     (forward.overlap.min(backward.overlap), forward)
+}
+
+/// The true overlap (both ways) of each refined pair's initial views and of its refined views:
+/// what refinement's turns bought.
+pub fn refinement_overlaps(truth: &Truth, mined: &crate::Mined) -> Vec<(f64, f64)> {
+    let mut oracle = Oracle::new(truth);
+    mined
+        .pairs
+        .iter()
+        .filter(|p| p.refined)
+        .map(|p| {
+            let spec = |a: &huginn_store::Angles| ViewSpec::square(a.yaw_deg, a.pitch_deg, p.fov_deg, p.size_px);
+            let mut overlap = |a, b| both_ways(&mut oracle, truth, p.time_a_s, &spec(a), p.time_b_s, &spec(b)).0;
+            (overlap(&p.initial_a, &p.initial_b), overlap(&p.a, &p.b))
+        })
+        .collect()
 }
 
 /// The view pairs of `mined` that are correct (their views, as mined, truly share at least

@@ -10,6 +10,7 @@ mod frames;
 
 pub use config::{ConfigError, MineConfig, PrefilterConfig, SearchMode};
 
+use config::FirstTurn;
 use frames::Frames;
 use huginn_core::scale::{FloorFit, ScaleSource as CoreScaleSource};
 use huginn_core::search;
@@ -711,10 +712,10 @@ impl Miner {
         } else {
             0
         };
-        let step_deg = self.config.refine.step_deg;
+        let (step_deg, first_turn) = (self.config.refine.step_deg, self.config.refine.first_turn);
         let mut searches: Vec<((usize, usize), Refinement)> = starts
             .into_iter()
-            .map(|(frame_pair, views, first)| (frame_pair, Refinement::new(views, first, step_deg)))
+            .map(|(frame_pair, views, first)| (frame_pair, Refinement::new(views, first, step_deg, first_turn)))
             .collect();
         for _ in 0..budget {
             if searches.is_empty() {
@@ -837,13 +838,36 @@ fn turned_towards(b: &ViewSpec, rotation_b_from_a: &nalgebra::Rotation3<f64>) ->
     let (yaw, pitch) = search::turn_towards(b, rotation_b_from_a);
     let mut turned = *b;
     (turned.yaw_deg, turned.pitch_deg) = (yaw, clamp_pitch(pitch));
-    let moved =
-        search::wrap_deg(turned.yaw_deg - b.yaw_deg).abs() > 1.0 || (turned.pitch_deg - b.pitch_deg).abs() > 1.0;
-    moved.then_some(turned)
+    turned_by_more_than_a_degree(b, &turned).then_some(turned)
 }
 
-/// One view pair's refinement between calls: first b turned towards a's content by the
-/// estimated rotation, then a coordinate search (yaw b, pitch b, yaw a, pitch a, each ±step)
+/// Whether `to` looks more than a degree away from `from` in yaw or pitch: a smaller turn
+/// would spend a call on what the model has already seen.
+fn turned_by_more_than_a_degree(from: &ViewSpec, to: &ViewSpec) -> bool {
+    search::wrap_deg(to.yaw_deg - from.yaw_deg).abs() > 1.0 || (to.pitch_deg - from.pitch_deg).abs() > 1.0
+}
+
+/// Both views turned towards the content their estimate says they share, pitches clamped;
+/// `None` without a translation or enough shared samples ([`search::turn_towards_shared`]),
+/// or when that moves neither view by more than a degree.
+fn turned_towards_shared(views: &(ViewSpec, ViewSpec), estimate: &PairEstimate) -> Option<(ViewSpec, ViewSpec)> {
+    let pose = estimate.pose?;
+    let ((yaw_a, pitch_a), (yaw_b, pitch_b)) = search::turn_towards_shared(
+        &views.0,
+        &views.1,
+        &pose.rotation,
+        &pose.translation?,
+        &estimate.depth_samples,
+    )?;
+    let (mut a, mut b) = *views;
+    (a.yaw_deg, a.pitch_deg) = (yaw_a, clamp_pitch(pitch_a));
+    (b.yaw_deg, b.pitch_deg) = (yaw_b, clamp_pitch(pitch_b));
+    (turned_by_more_than_a_degree(&views.0, &a) || turned_by_more_than_a_degree(&views.1, &b)).then_some((a, b))
+}
+
+/// One view pair's refinement between calls: first the views turned as `refine.first_turn`
+/// says (b towards a's content by the estimated rotation, or both towards what they share),
+/// then a coordinate search (yaw b, pitch b, yaw a, pitch a, each ±step)
 /// whose step halves after eight moves without improvement. Kept as a state rather than a
 /// loop so that many searches can share each round's model batch ([`Miner::refine_all`]).
 struct Refinement {
@@ -856,11 +880,17 @@ struct Refinement {
 }
 
 impl Refinement {
-    fn new(start: (ViewSpec, ViewSpec), first: PairEstimate, step_deg: f64) -> Self {
-        let turned = first
-            .pose
-            .and_then(|pose| turned_towards(&start.1, &pose.rotation))
-            .map(|b| (start.0, b));
+    fn new(start: (ViewSpec, ViewSpec), first: PairEstimate, step_deg: f64, first_turn: FirstTurn) -> Self {
+        let parallel = || {
+            first
+                .pose
+                .and_then(|pose| turned_towards(&start.1, &pose.rotation))
+                .map(|b| (start.0, b))
+        };
+        let turned = match first_turn {
+            FirstTurn::Parallel => parallel(),
+            FirstTurn::SharedContent => turned_towards_shared(&start, &first).or_else(parallel),
+        };
         Self {
             best_views: start,
             best: first,

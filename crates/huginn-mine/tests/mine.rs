@@ -1,8 +1,11 @@
 //! The pipeline on synthetic videos, measured against their truth.
 
-use huginn_mine::eval::{Report, correct_view_pairs, evaluate, evaluate_frame_poses};
+use huginn_mine::config::FirstTurn;
+use huginn_mine::eval::{
+    Report, TruthDepthOracle, correct_view_pairs, evaluate, evaluate_frame_poses, median, refinement_overlaps,
+};
 use huginn_mine::{MineConfig, Mined, Miner, SearchMode, Trace};
-use huginn_pair::{DepthMap, DepthModel, PairError, View};
+use huginn_pair::DepthModel;
 use huginn_store::StoredPair;
 use huginn_synth::{SceneKind, SynthConfig, Truth};
 use std::collections::BTreeSet;
@@ -85,23 +88,6 @@ fn mine_traced(dir: &Path, config: &MineConfig) -> (Mined, Plans, Calls) {
     let mined = miner.mine(&dir.join("video.mp4"), |_| {}).unwrap();
     let (plans, calls) = events.lock().unwrap().clone();
     (mined, plans, calls)
-}
-
-/// A depth model that reads the synthetic truth: test-only, to check the depth-model path.
-struct TruthDepth(Truth, Vec<f64>);
-
-impl DepthModel for TruthDepth {
-    fn name(&self) -> String {
-        "truth-depth-oracle (test only)".into()
-    }
-    fn depth(&mut self, view: &View) -> Result<DepthMap, PairError> {
-        let frame = self.0.frame_nearest(self.1[view.key.source as usize]);
-        Ok(DepthMap {
-            width: view.spec.width,
-            height: view.spec.height,
-            metres: self.0.depth_view(frame, &view.spec),
-        })
-    }
 }
 
 /// The default pipeline (prefilter, refinement, camera-height scale) on every scene kind.
@@ -378,8 +364,8 @@ fn depth_model_scale() {
         },
         ..MineConfig::default()
     };
-    let times: Vec<f64> = (0..6).map(|k| k as f64).collect();
-    let mined = mine(dir.path(), &config, Some(Box::new(TruthDepth(truth.clone(), times))));
+    let oracle = TruthDepthOracle::new(truth.clone(), config.rate_fps);
+    let mined = mine(dir.path(), &config, Some(Box::new(oracle)));
     let r = evaluate_mined(&truth, &config, &mined);
     eprintln!("depth oracle: {r:?}");
     let scale = r.median_scale_error.expect("scaled pairs");
@@ -393,6 +379,48 @@ fn depth_model_scale() {
             .pairs
             .iter()
             .all(|p| p.scale_source == huginn_store::ScaleSource::DepthModel)
+    );
+}
+
+/// Refinement's turn towards the content both views share, with a depth model (the runs it
+/// is meant for): the refined views share more of each other than the initial ones, and more
+/// than the parallel turn's do, with the scale still within the depth model's goal.
+#[test]
+fn turning_towards_the_shared_content_with_a_depth_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let truth = synth(dir.path(), SceneKind::Room, 3, 7.0);
+    let mut medians = Vec::new();
+    for first_turn in [FirstTurn::Parallel, FirstTurn::SharedContent] {
+        let config = MineConfig {
+            refine: huginn_mine::config::RefineConfig {
+                max_calls: 2,
+                first_turn,
+                ..Default::default()
+            },
+            ..MineConfig::default()
+        };
+        let oracle = TruthDepthOracle::new(truth.clone(), config.rate_fps);
+        let mined = mine(dir.path(), &config, Some(Box::new(oracle)));
+        let r = evaluate_mined(&truth, &config, &mined);
+        let overlaps = refinement_overlaps(&truth, &mined);
+        let initial = median(overlaps.iter().map(|o| o.0).collect()).expect("refined pairs");
+        let refined = median(overlaps.iter().map(|o| o.1).collect()).expect("refined pairs");
+        eprintln!("{first_turn:?}: {r:?}\n   refined views share {initial:.3} -> {refined:.3}");
+        let scale = r.median_scale_error.expect("scaled pairs");
+        assert!(scale <= 0.03, "{first_turn:?}: scale error {:.2}%", scale * 100.0);
+        assert!(
+            r.correct_pairs as f64 >= 0.95 * r.stored_pairs as f64,
+            "{first_turn:?}: {r:?}"
+        );
+        medians.push((initial, refined));
+    }
+    // On this room the parallel turn loses overlap (0.343 -> 0.303 with the camera-height
+    // prior); turned towards what they share, the views gain it (0.338 -> 0.408).
+    let (parallel, shared) = (medians[0], medians[1]);
+    assert!(shared.1 > shared.0 + 0.03, "shared content: {shared:?}");
+    assert!(
+        shared.1 > parallel.1 + 0.03,
+        "shared {shared:?} against parallel {parallel:?}"
     );
 }
 
