@@ -35,6 +35,14 @@ pub struct DepthSample {
     pub confidence: f64,
 }
 
+impl DepthSample {
+    /// A finite, positive depth with a positive confidence: the samples a scale fit or a
+    /// turn of the views may use (a model may emit others, for example at infinity).
+    pub fn is_usable(&self) -> bool {
+        self.depth.is_finite() && self.depth > 0.0 && self.confidence > 0.0
+    }
+}
+
 /// Where a metric scale came from. Stored with every pose.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -156,7 +164,7 @@ pub fn floor_candidates(
     let min_sin = settings.min_depression_deg.to_radians().sin();
     samples
         .iter()
-        .filter(|s| s.depth.is_finite() && s.depth > 0.0 && s.confidence > 0.0)
+        .filter(|s| s.is_usable())
         .map(|s| (level_from_camera * (intrinsics.ray(s.u, s.v) * s.depth), s.confidence))
         .filter(|(p, _)| p.y > min_sin * p.norm())
         .collect()

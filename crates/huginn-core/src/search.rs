@@ -485,10 +485,7 @@ pub fn turn_towards_shared(
     let (ka, kb) = (a.intrinsics(), b.intrinsics());
     let inside_b = |(x, y): (f64, f64)| x >= 0.0 && y >= 0.0 && x <= b.width as f64 - 1.0 && y <= b.height as f64 - 1.0;
     let (mut towards_a, mut towards_b, mut count) = (Vector3::zeros(), Vector3::zeros(), 0);
-    for s in samples {
-        if !(s.depth.is_finite() && s.depth > 0.0 && s.confidence > 0.0) {
-            continue;
-        }
+    for s in samples.iter().filter(|s| s.is_usable()) {
         let in_a = ka.ray(s.u, s.v) * s.depth;
         let in_b = rotation_b_from_a * in_a + translation;
         if !kb.project(&in_b).is_some_and(inside_b) {

@@ -25,10 +25,11 @@ pub enum FirstTurn {
     Parallel,
     /// Both views turned towards the content their estimate says they share (the samples
     /// that land inside both views), each from its own centre; b parallel to a where fewer
-    /// than 8 samples are shared. On the synthetic pools the refined views share a median
-    /// 0.350 and 0.363 of each other rather than 0.294 and 0.300, at the same recall, but with
-    /// the camera-height prior the loops' scale suffers (docs/MEASUREMENTS.md): meant for runs
-    /// with a depth model.
+    /// than [`huginn_core::search::MIN_SHARED_SAMPLES`] samples are shared. On the synthetic
+    /// pools the refined views share a median 0.350 and 0.363 of each other rather than 0.294
+    /// and 0.300, at the same recall on the calibration pool (one pair fewer on the held-out
+    /// one), but with the camera-height prior the loops' scale suffers (docs/MEASUREMENTS.md):
+    /// meant for runs with a depth model.
     SharedContent,
 }
 

@@ -414,7 +414,7 @@ fn turning_towards_the_shared_content_with_a_depth_model() {
         );
         medians.push((initial, refined));
     }
-    // On this room the parallel turn loses overlap (0.343 -> 0.303 with the camera-height
+    // On this room the parallel turn loses overlap (0.343 -> 0.303, as with the camera-height
     // prior); turned towards what they share, the views gain it (0.338 -> 0.408).
     let (parallel, shared) = (medians[0], medians[1]);
     assert!(shared.1 > shared.0 + 0.03, "shared content: {shared:?}");
