@@ -368,6 +368,23 @@ impl MineConfig {
         Ok(config)
     }
 
+    /// What a run with this config and (`with_depth_model`) or without a depth model should be
+    /// warned of: settings that are valid but work against each other. Not errors, since a
+    /// stored parameter set that holds them must still be read back.
+    pub fn warnings(&self, with_depth_model: bool) -> Vec<String> {
+        let mut out = Vec::new();
+        if self.refine.enabled && self.refine.first_turn == FirstTurn::SharedContent && !with_depth_model {
+            out.push(
+                "refine.first_turn = \"shared_content\" without a depth model: the camera-height prior then \
+                 fits the floor of views turned towards what they share, and on the synthetic loops its \
+                 scale error rose from 6.5% to 25% (docs/MEASUREMENTS.md); \"parallel\" is meant for runs \
+                 without a depth model"
+                    .to_owned(),
+            );
+        }
+        out
+    }
+
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |m: String| Err(ConfigError::Invalid(m));
         if !(self.rate_fps.is_finite() && self.rate_fps > 0.0 && self.rate_fps <= 60.0) {
@@ -634,5 +651,21 @@ mod tests {
         std::fs::write(&path, "[refine]\nfirst_turn = \"sideways\"\n").unwrap();
         let e = MineConfig::load(&path).unwrap_err().to_string();
         assert!(e.contains("sideways") && e.contains("shared_content"), "{e}");
+    }
+
+    #[test]
+    fn the_shared_content_turn_without_a_depth_model_is_warned_of() {
+        let mut c = MineConfig::default();
+        assert!(c.warnings(false).is_empty() && c.warnings(true).is_empty());
+        c.refine.first_turn = FirstTurn::SharedContent;
+        assert!(
+            c.warnings(true).is_empty(),
+            "with a depth model it is what the turn is for"
+        );
+        let warnings = c.warnings(false);
+        assert_eq!(warnings.len(), 1);
+        assert!(warnings[0].contains("shared_content") && warnings[0].contains("depth model"));
+        c.refine.enabled = false;
+        assert!(c.warnings(false).is_empty(), "no refinement, no turn");
     }
 }

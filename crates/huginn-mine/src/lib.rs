@@ -221,6 +221,9 @@ impl Miner {
 
     /// With models built by the caller (tests use a depth oracle here).
     pub fn with_models(config: MineConfig, model: Box<dyn PairModel>, depth: Option<Box<dyn DepthModel>>) -> Self {
+        for warning in config.warnings(depth.is_some()) {
+            tracing::warn!("{warning}");
+        }
         let tau = config.threshold.unwrap_or_else(|| model.threshold());
         let p = &config.prefilter;
         let coarse = (config.search == SearchMode::Prefilter && p.coarse).then(|| {

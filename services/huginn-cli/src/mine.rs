@@ -104,6 +104,11 @@ pub fn file_source_uri(path: &Path) -> anyhow::Result<String> {
 pub fn mine(args: &MineArgs) -> anyhow::Result<()> {
     let config = args.parameters.config()?;
     if args.print_config {
+        // The miner warns through the log when it starts; a config checked before a run
+        // should say the same.
+        for warning in config.warnings(config.depth_model.is_some()) {
+            eprintln!("warning: {warning}");
+        }
         print!("{}", toml::to_string(&config)?);
         return Ok(());
     }

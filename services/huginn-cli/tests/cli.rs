@@ -372,10 +372,27 @@ fn mine_then_eval_a_synthetic_video() {
         "5",
         "--print-config",
     ]);
+    assert!(printed.stderr.is_empty(), "{}", text(&printed));
     let printed = String::from_utf8_lossy(&printed.stdout);
     assert!(
         printed.contains("window = 5") && printed.contains("size_px = 320"),
         "{printed}"
+    );
+    // Valid settings that work against each other are warned of, not refused.
+    let turned = dir.path().join("turned.toml");
+    std::fs::write(&turned, "[refine]\nfirst_turn = \"shared_content\"\n").unwrap();
+    let warned = huginn(&[
+        "mine",
+        video.to_str().unwrap(),
+        "--config",
+        turned.to_str().unwrap(),
+        "--print-config",
+    ]);
+    let said = String::from_utf8_lossy(&warned.stderr);
+    assert!(
+        warned.status.success() && said.contains("warning:") && said.contains("without a depth model"),
+        "{}",
+        text(&warned)
     );
     // A reader never creates a database: a mistyped path is named, and no file is left.
     let absent = dir.path().join("absent.db");
