@@ -179,6 +179,10 @@ fn main() -> Result<(), String> {
     let (mut found, mut truly, mut correct, mut stored, mut calls) = (0, 0, 0, 0, 0);
     let mut refined_overlaps = Vec::new();
     let mut causes: BTreeMap<String, usize> = BTreeMap::new();
+    // True frame pairs and those found; with `--why`, exhaustive mode's true pairs and frame
+    // pairs found, against which the prefilter's goal is measured.
+    let (mut frame_pairs_found, mut true_frame_pairs) = (0, 0);
+    let (mut exhaustive_found, mut exhaustive_frame_pairs) = (0, 0);
     for (name, kind, seed) in scenes {
         let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
         let synth = SynthConfig {
@@ -197,10 +201,12 @@ fn main() -> Result<(), String> {
         let times: Vec<f64> = mined.frames.iter().map(|f| f.time_s).collect();
         let r = evaluate(&truth, &config, &times, &pairs, Some(mined.summary.model_calls as f64));
         println!(
-            "{name}: recall {:.3} ({} of {}), precision {:.3}, window calls {}, scale error median {:.3}, p90 {:.3}",
+            "{name}: recall {:.3} ({} of {}; frame pairs {} of {}), precision {:.3}, window calls {}, scale error median {:.3}, p90 {:.3}",
             r.true_pairs_found as f64 / r.true_pairs.max(1) as f64,
             r.true_pairs_found,
             r.true_pairs,
+            r.true_frame_pairs_found,
+            r.true_frame_pairs,
             r.correct_pairs as f64 / r.stored_pairs.max(1) as f64,
             mined.summary.window_calls,
             r.median_scale_error.unwrap_or(f64::NAN),
@@ -218,6 +224,10 @@ fn main() -> Result<(), String> {
         );
         refined_overlaps.extend(refinement);
         (found, truly) = (found + r.true_pairs_found, truly + r.true_pairs);
+        (frame_pairs_found, true_frame_pairs) = (
+            frame_pairs_found + r.true_frame_pairs_found,
+            true_frame_pairs + r.true_frame_pairs,
+        );
         (correct, stored) = (correct + r.correct_pairs, stored + r.stored_pairs);
         calls += mined.summary.window_calls;
         if why {
@@ -226,6 +236,16 @@ fn main() -> Result<(), String> {
                 ..config.clone()
             };
             let (exhaustive, exhaustive_traced) = traced_mine(&exhaustive_config, &video, oracle)?;
+            let exhaustive_pairs: Vec<StoredPair> = exhaustive.pairs.iter().map(StoredPair::from).collect();
+            let e = evaluate(&truth, &config, &times, &exhaustive_pairs, None);
+            println!(
+                "  exhaustive mode: {} of the true pairs, {} of the frame pairs, precision {:.3}, window calls {}",
+                e.true_pairs_found, e.true_frame_pairs_found, e.precision, exhaustive.summary.window_calls,
+            );
+            (exhaustive_found, exhaustive_frame_pairs) = (
+                exhaustive_found + e.true_pairs_found,
+                exhaustive_frame_pairs + e.true_frame_pairs_found,
+            );
             let truly = true_pairs(&truth, &config, &times);
             let reasons = explain(&config, &truly, &mined, &traced, &exhaustive, &exhaustive_traced);
             if let Some((path, file)) = &mut dump {
@@ -240,6 +260,11 @@ fn main() -> Result<(), String> {
         }
     }
     if why {
+        println!(
+            "pooled against exhaustive mode: {:.3} of its true pairs ({found} of {exhaustive_found}), {:.3} of its true frame pairs ({frame_pairs_found} of {exhaustive_frame_pairs})",
+            found as f64 / exhaustive_found.max(1) as f64,
+            frame_pairs_found as f64 / exhaustive_frame_pairs.max(1) as f64,
+        );
         println!("pooled causes:");
         for (reason, n) in &causes {
             println!("  {n:>4}  {reason}");
@@ -252,8 +277,9 @@ fn main() -> Result<(), String> {
         median_or_nan(refined_overlaps.iter().map(|o| o.1).collect()),
     );
     println!(
-        "pooled: recall {:.3} ({found} of {truly}), precision {:.3}, window calls {calls}",
+        "pooled: recall {:.3} ({found} of {truly}; frame pairs {:.3}, {frame_pairs_found} of {true_frame_pairs}), precision {:.3}, window calls {calls}",
         found as f64 / truly.max(1) as f64,
+        frame_pairs_found as f64 / true_frame_pairs.max(1) as f64,
         correct as f64 / stored.max(1) as f64
     );
     Ok(())

@@ -7,6 +7,9 @@
 //!   initial views share at least [`TRUE_OVERLAP`] both ways and whose cameras are at least
 //!   the config's minimum translation apart; recall is the share of them that was stored
 //!   (same frames, same initial views).
+//! * A **true frame pair** is a frame pair with at least one true pair; it is found when one of
+//!   its true pairs was stored. Frame-pair recall is what a dataset builder who cuts other
+//!   views from the frame pairs' poses later counts.
 //! * Errors are measured on the correct pairs: rotation, translation direction (every pair
 //!   with one, scaled or not, and apart the pairs with no scale), and the metric scale error
 //!   `| |t| − |t_true| | / |t_true|` where a scale exists.
@@ -61,6 +64,10 @@ pub struct Report {
     pub true_pairs_found: usize,
     pub precision: f64,
     pub recall: f64,
+    /// Frame pairs with at least one true pair, and those with one of them stored.
+    pub true_frame_pairs: usize,
+    pub true_frame_pairs_found: usize,
+    pub frame_pair_recall: f64,
     pub median_rotation_error_deg: Option<f64>,
     /// Over the correct pairs marked as disagreeing with their frame pair's pose
     /// (`agrees_with_frame_pair = false`): how wrong the poses the mark singles out are.
@@ -299,12 +306,21 @@ pub fn evaluate(
     }
     let true_keys = true_pairs_with(&mut oracle, truth, config, frame_times);
     let true_pairs = true_keys.len();
-    let found = true_keys
+    let found_keys: Vec<_> = true_keys
         .iter()
         .filter(|&&(t, u, i, j)| {
             stored_keys.contains(&(frame_times[t].to_bits(), frame_times[u].to_bits(), i as u16, j as u16))
         })
-        .count();
+        .collect();
+    let found = found_keys.len();
+    let frame_pairs_of = |keys: Vec<&(usize, usize, usize, usize)>| {
+        keys.into_iter()
+            .map(|&(t, u, _, _)| (t, u))
+            .collect::<BTreeSet<_>>()
+            .len()
+    };
+    let true_frame_pairs = frame_pairs_of(true_keys.iter().collect());
+    let true_frame_pairs_found = frame_pairs_of(found_keys);
     let ratio = |a: usize, b: usize| if b == 0 { 0.0 } else { a as f64 / b as f64 };
     Report {
         stored_pairs: pairs.len(),
@@ -313,6 +329,9 @@ pub fn evaluate(
         true_pairs_found: found,
         precision: ratio(correct, pairs.len()),
         recall: ratio(found, true_pairs),
+        true_frame_pairs,
+        true_frame_pairs_found,
+        frame_pair_recall: ratio(true_frame_pairs_found, true_frame_pairs),
         median_rotation_error_deg: median(rotation),
         disagreeing_pairs: disagreeing.len(),
         median_disagreeing_rotation_error_deg: median(disagreeing),

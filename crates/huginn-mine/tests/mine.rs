@@ -231,8 +231,10 @@ fn mining_synthetic_scenes_meets_the_goals() {
     // share ≥ 30% both ways which the search stored, at a quarter of exhaustive mode's calls.
     let recall = rows.iter().map(|r| r.true_pairs_found).sum::<usize>() as f64
         / rows.iter().map(|r| r.true_pairs).sum::<usize>() as f64;
+    let frame_pair_recall = rows.iter().map(|r| r.true_frame_pairs_found).sum::<usize>() as f64
+        / rows.iter().map(|r| r.true_frame_pairs).sum::<usize>() as f64;
     eprintln!(
-        "precision {precision:.3}, recall {recall:.3}, median rotation {rotation:.2}°, median direction {direction:.2}°"
+        "precision {precision:.3}, recall {recall:.3} (by frame pair {frame_pair_recall:.3}), median rotation {rotation:.2}°, median direction {direction:.2}°"
     );
     assert!(precision >= 0.95, "precision {precision:.3}");
     // 0.75 when matches alone ranked the combinations; the predicted overlap lifted it to 0.83,

@@ -514,6 +514,7 @@ pub fn format_report(evaluation: &Evaluation) -> String {
         "pairs stored              {}\n\
          precision                 {:.3}  ({} of them truly overlap)\n\
          recall                    {:.3}  ({} of {} true window pairs)\n\
+         … by frame pair           {:.3}  ({} of {} frame pairs with a true pair)\n\
          rotation error (median)   {}\n\
          … of pairs disagreeing    {}  ({} pairs disagree with their frame pair's pose)\n\
          direction error (median)  {}\n\
@@ -528,6 +529,9 @@ pub fn format_report(evaluation: &Evaluation) -> String {
         r.recall,
         r.true_pairs_found,
         r.true_pairs,
+        r.frame_pair_recall,
+        r.true_frame_pairs_found,
+        r.true_frame_pairs,
         opt(r.median_rotation_error_deg, "°", 1.0),
         opt(r.median_disagreeing_rotation_error_deg, "°", 1.0),
         r.disagreeing_pairs,

@@ -339,6 +339,14 @@ fn mine_then_eval_a_synthetic_video() {
     assert!(eval["precision"].as_f64().unwrap() >= 0.9, "{eval}");
     // 25 of 27 at the views mined; counted at the default views, 27 of 35 (0.77).
     assert!(eval["recall"].as_f64().unwrap() >= 0.85, "{eval}");
+    // Every one of the 10 frame pairs holds a true pair, and one of them was stored.
+    let count = |field: &str| eval[field].as_u64().unwrap();
+    assert!(
+        count("true_frame_pairs") >= 3 && count("true_frame_pairs") <= count("true_pairs"),
+        "{eval}"
+    );
+    assert!(count("true_frame_pairs_found") <= count("true_frame_pairs"), "{eval}");
+    assert!(eval["frame_pair_recall"].as_f64().unwrap() >= 0.9, "{eval}");
     assert!(eval["model_calls_per_kept_pair"].as_f64().unwrap() >= 1.0);
     // The frame pairs' panorama poses, measured beside the view pairs'.
     let frame_poses = &eval["frame_poses"];
