@@ -371,15 +371,13 @@ fn mine_then_eval_a_synthetic_video() {
     );
 
     // The effective config prints as TOML; bad input is refused with the reason.
-    let printed = huginn(&[
-        "mine",
-        video.to_str().unwrap(),
-        "--config",
-        config.to_str().unwrap(),
-        "--window",
-        "5",
-        "--print-config",
-    ]);
+    let print_config = |config: &std::path::Path, extra: &[&str]| {
+        let mut args = vec!["mine", video.to_str().unwrap(), "--config", config.to_str().unwrap()];
+        args.extend(extra);
+        args.push("--print-config");
+        huginn(&args)
+    };
+    let printed = print_config(&config, &["--window", "5"]);
     assert!(printed.stderr.is_empty(), "{}", text(&printed));
     let printed = String::from_utf8_lossy(&printed.stdout);
     assert!(
@@ -389,13 +387,7 @@ fn mine_then_eval_a_synthetic_video() {
     // Valid settings that work against each other are warned of, not refused.
     let turned = dir.path().join("turned.toml");
     std::fs::write(&turned, "[refine]\nfirst_turn = \"shared_content\"\n").unwrap();
-    let warned = huginn(&[
-        "mine",
-        video.to_str().unwrap(),
-        "--config",
-        turned.to_str().unwrap(),
-        "--print-config",
-    ]);
+    let warned = print_config(&turned, &[]);
     let said = String::from_utf8_lossy(&warned.stderr);
     assert!(
         warned.status.success() && said.contains("warning:") && said.contains("without a depth model"),
