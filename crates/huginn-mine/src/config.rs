@@ -68,8 +68,9 @@ impl Default for RefineConfig {
 pub struct PrefilterConfig {
     /// Off: the combinations are picked by the panoramas' relative heading alone.
     pub coarse: bool,
-    /// Side of the coarse views, pixels. Larger is not better at the default thresholds: on
-    /// the nine calibration scenes 256 and 320 found 4 and 10 fewer true pairs than 224.
+    /// Side of the coarse views, pixels. Neither larger nor smaller is better at the default
+    /// thresholds: on the nine calibration scenes 256 and 320 found 4 and 10 fewer true pairs
+    /// than 224, and 192 found 9 fewer on the first six.
     pub coarse_size_px: u32,
     /// Most keypoints per coarse view. 800 rather than 500 once the coarse pass took its
     /// second look (`coarse_second_look_below`), which has more correspondences to recover
