@@ -206,6 +206,14 @@ pub fn refinement_overlaps(truth: &Truth, mined: &crate::Mined) -> Vec<(f64, f64
         .collect()
 }
 
+/// How many distinct frame pairs `(t, u)` the view combinations `(t, u, i, j)` fall on.
+fn frame_pairs_among<'a>(keys: impl IntoIterator<Item = &'a (usize, usize, usize, usize)>) -> usize {
+    keys.into_iter()
+        .map(|&(t, u, _, _)| (t, u))
+        .collect::<BTreeSet<_>>()
+        .len()
+}
+
 /// The view pairs of `mined` that are correct (their views, as mined, truly share at least
 /// [`CORRECT_OVERLAP`] both ways), as `(frame_a, frame_b, view_a, view_b)`: what a comparison
 /// of two searches counts when one search's wrong pairs should not count for it.
@@ -313,14 +321,8 @@ pub fn evaluate(
         })
         .collect();
     let found = found_keys.len();
-    let frame_pairs_of = |keys: Vec<&(usize, usize, usize, usize)>| {
-        keys.into_iter()
-            .map(|&(t, u, _, _)| (t, u))
-            .collect::<BTreeSet<_>>()
-            .len()
-    };
-    let true_frame_pairs = frame_pairs_of(true_keys.iter().collect());
-    let true_frame_pairs_found = frame_pairs_of(found_keys);
+    let true_frame_pairs = frame_pairs_among(&true_keys);
+    let true_frame_pairs_found = frame_pairs_among(found_keys);
     let ratio = |a: usize, b: usize| if b == 0 { 0.0 } else { a as f64 / b as f64 };
     Report {
         stored_pairs: pairs.len(),
