@@ -26,7 +26,6 @@
 //! `--coarse-threshold`, `--most-calls`, `--keep`) and counts the true pairs whose planned
 //! call exhaustive mode's outcome says would keep them, in seconds rather than a mining run.
 
-use huginn_mine::config::FirstTurn;
 use huginn_mine::eval::{TruthDepthOracle, both_ways, evaluate, median, refinement_overlaps, true_pairs};
 use huginn_mine::{MineConfig, Mined, Miner, SearchMode, Trace};
 use huginn_store::StoredPair;
@@ -148,11 +147,7 @@ fn main() -> Result<(), String> {
             "--depth-oracle" => depth_oracle = true,
             "--first-turn" => {
                 let v = args.next().ok_or("--first-turn needs a value")?;
-                config.refine.first_turn = match v.as_str() {
-                    "parallel" => FirstTurn::Parallel,
-                    "shared_content" => FirstTurn::SharedContent,
-                    _ => return Err(format!("--first-turn {v}: expected parallel or shared_content")),
-                };
+                config.refine.first_turn = v.parse().map_err(|e| format!("--first-turn: {e}"))?;
             }
             "--replay" => replay_from = Some(args.next().ok_or("--replay needs a file")?),
             "--dump" => {

@@ -33,6 +33,17 @@ pub enum FirstTurn {
     SharedContent,
 }
 
+impl std::str::FromStr for FirstTurn {
+    type Err = String;
+    /// By the names the config file uses (`parallel`, `shared_content`), through serde so that
+    /// a flag and the file can never spell them differently.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        use serde::de::{IntoDeserializer, value::Error};
+        FirstTurn::deserialize(IntoDeserializer::<Error>::into_deserializer(s))
+            .map_err(|e| format!("first turn {s:?}: {e}"))
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RefineConfig {
@@ -652,6 +663,13 @@ mod tests {
         std::fs::write(&path, "[refine]\nfirst_turn = \"sideways\"\n").unwrap();
         let e = MineConfig::load(&path).unwrap_err().to_string();
         assert!(e.contains("sideways") && e.contains("shared_content"), "{e}");
+        assert_eq!("shared_content".parse(), Ok(FirstTurn::SharedContent));
+        assert_eq!("parallel".parse(), Ok(FirstTurn::Parallel));
+        let e = "sideways".parse::<FirstTurn>().unwrap_err();
+        assert!(
+            e.contains("sideways") && e.contains("parallel") && e.contains("shared_content"),
+            "{e}"
+        );
     }
 
     #[test]
