@@ -42,6 +42,7 @@ fn peak_rss_mib() -> f64 {
 
 /// The child: mines one video and prints one line of figures.
 fn child(video: &Path) {
+    huginn_mine::keep_freed_memory();
     let mut miner = Miner::new(settings()).unwrap();
     let start = Instant::now();
     let mined = miner.mine(video, |_| {}).unwrap();

@@ -52,6 +52,7 @@ fn recall(truth: &Truth, config: &MineConfig, mined: &Mined) -> f64 {
 }
 
 fn main() {
+    huginn_mine::keep_freed_memory();
     let seconds: f64 = std::env::args().skip(1).find_map(|a| a.parse().ok()).unwrap_or(20.0);
     let compare_only = std::env::args().any(|a| a == "--compare-only");
     println!("mining {seconds}-s synthetic videos (2048×1024) at 1 fps, sift, 512×512 views, 2 cores");

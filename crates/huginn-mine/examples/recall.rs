@@ -113,6 +113,7 @@ fn stored_keys(mined: &Mined) -> BTreeSet<Key> {
 }
 
 fn main() -> Result<(), String> {
+    huginn_mine::keep_freed_memory();
     let mut config = MineConfig {
         refine: huginn_mine::config::RefineConfig {
             max_calls: 2,

@@ -4,10 +4,12 @@
 //! (`huginn_core::search`); this crate runs it with a decoder and a pair model and returns
 //! the rows the store commits.
 
+mod allocator;
 pub mod config;
 pub mod eval;
 mod frames;
 
+pub use allocator::keep_freed_memory;
 pub use config::{ConfigError, MineConfig, PrefilterConfig, SearchMode};
 
 use config::FirstTurn;
