@@ -365,7 +365,14 @@ impl MineConfig {
             path: path.display().to_string(),
             detail: e.to_string(),
         })?;
-        config.validate()?;
+        // Named by the file, as a parse error is: the value to fix is in it.
+        config.validate().map_err(|e| match e {
+            ConfigError::Invalid(detail) => ConfigError::Parse {
+                path: path.display().to_string(),
+                detail,
+            },
+            other => other,
+        })?;
         Ok(config)
     }
 
@@ -650,6 +657,7 @@ mod tests {
             std::fs::write(&path, text).unwrap();
             let e = MineConfig::load(&path).unwrap_err().to_string();
             assert!(e.contains(says), "{text}: {e}");
+            assert!(e.starts_with(&path.display().to_string()), "{text}: {e}");
         }
         std::fs::write(&path, "window = 8\n[refine]\nmax_calls = 2\n").unwrap();
         let c = MineConfig::load(&path).unwrap();
