@@ -9,8 +9,9 @@
 /// street (`huginn mine`, the defaults, 2 cores; the same pairs) minor page faults fell from
 /// 1.8–2.3 million to 0.22 million and system time from 6.3–8.3 s to 1.9–2.2 s, about 4% of
 /// the CPU time; wall times (62–77 s before, 63–71 s after) were within the noise of a shared
-/// machine. Peak RSS rose 2%; what a heap keeps free is capped, so it should not grow with the video. Returns whether the
-/// allocator took both settings; elsewhere than glibc it does nothing and returns false.
+/// machine. Peak RSS rose 2%; what a heap keeps free is capped, so it should not grow with
+/// the video. Returns whether the allocator took both settings; elsewhere than glibc it does
+/// nothing and returns false.
 pub fn keep_freed_memory() -> bool {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
