@@ -5,7 +5,7 @@
 use crate::block_on;
 use anyhow::{Context, bail};
 use clap::Args;
-use huginn_mine::{MineConfig, Mined, Miner, SearchMode};
+use huginn_mine::{ConfigError, MineConfig, Mined, Miner, SearchMode};
 use huginn_store::{NewJob, NewVideo, Outcome, Store, VideoResults};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use std::collections::BTreeMap;
@@ -57,30 +57,41 @@ pub struct ParameterArgs {
 }
 
 impl ParameterArgs {
-    /// The defaults, then `--config`, then each flag given.
+    /// The defaults, then `--config`, then each flag given. A value the config refuses is
+    /// named by the flag that set it (`--window 1: window 1 must be at least 2`), as a file's
+    /// is by the file: the file was checked whole when it was read, so the first flag after
+    /// which the config no longer validates is the one to fix.
     pub fn config(&self) -> anyhow::Result<MineConfig> {
         let mut c = match &self.config {
             Some(path) => MineConfig::load(path)?,
             None => MineConfig::default(),
         };
+        let mut set = |flag: String, change: &dyn Fn(&mut MineConfig)| -> anyhow::Result<()> {
+            change(&mut c);
+            c.validate().map_err(|e| match e {
+                ConfigError::Invalid(detail) => anyhow::anyhow!("{flag}: {detail}"),
+                other => other.into(),
+            })
+        };
         if let Some(r) = self.rate {
-            c.rate_fps = r;
+            set(format!("--rate {r}"), &|c| c.rate_fps = r)?;
         }
         if let Some(w) = self.window {
-            c.window = w;
+            set(format!("--window {w}"), &|c| c.window = w)?;
         }
         if self.exhaustive {
-            c.search = SearchMode::Exhaustive;
+            set("--exhaustive".to_owned(), &|c| c.search = SearchMode::Exhaustive)?;
         }
         if let Some(m) = &self.model {
-            c.model = m.clone();
+            set(format!("--model {m}"), &|c| c.model = m.clone())?;
         }
         if let Some(d) = &self.depth {
-            c.depth_model = Some(d.clone());
+            set(format!("--depth {d}"), &|c| c.depth_model = Some(d.clone()))?;
         }
         if let Some(s) = self.size {
-            c.size_px = s;
+            set(format!("--size {s}"), &|c| c.size_px = s)?;
         }
+        // Checked once more for a run with neither a file nor a flag: the defaults must hold too.
         c.validate()?;
         Ok(c)
     }

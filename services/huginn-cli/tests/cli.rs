@@ -427,7 +427,15 @@ fn mine_then_eval_a_synthetic_video() {
             "empty.db: not a Huginn database",
         ),
         (vec!["mine", "/missing.mp4", "--db", db.as_str()], "/missing.mp4"),
-        (vec!["mine", video.to_str().unwrap(), "--window", "1"], "window 1"),
+        // A flag's bad value is named by the flag, and a file's by the file (the config test).
+        (
+            vec!["mine", video.to_str().unwrap(), "--window", "1"],
+            "--window 1: window 1 must be at least 2",
+        ),
+        (
+            vec!["mine", video.to_str().unwrap(), "--size", "1"],
+            "--size 1: views: ",
+        ),
         (
             vec!["eval", "--truth", "/missing.json", "--db", db.as_str()],
             "/missing.json",
