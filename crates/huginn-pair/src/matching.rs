@@ -43,8 +43,11 @@ impl NearestTwo {
 
 /// Columns of the distance matrix computed and scanned at a time. Why: the whole matrix of two
 /// 2,000-keypoint views is 16 MiB, which the product wrote out to memory and the scan read
-/// back; a block of 2,000 rows by 64 columns (512 KiB) stays in the cache between the two.
-const COLUMNS_A_BLOCK: usize = 64;
+/// back; a block (2,000 rows by 256 columns, 2 MiB) stays in a cache between the two. Why 256
+/// and not fewer: each block repacks `a` for the product, so wider blocks pay that less often;
+/// on a 1-MiB-L2 EPYC the bench's pairs took a median 2.52 ms at 256 against 2.70 at 64, 2.62
+/// at 128 and 2.61 at 512 (docs/MEASUREMENTS.md).
+const COLUMNS_A_BLOCK: usize = 256;
 
 /// Rows of a column scanned side by side, one SIMD vector. The nearest two of a column are
 /// kept per lane (lane `l` sees rows `l`, `l + LANES`, …, in order) and merged at the
@@ -249,13 +252,13 @@ mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(48))]
-        /// Up to 200 descriptors a side: several vectors of rows and a tail, and up to four
-        /// blocks of columns; repeated prototypes with no noise give exact ties.
+        /// Up to 200 descriptors of `a` (several vectors of rows and a tail) and 800 of `b` (up
+        /// to four blocks of columns); repeated prototypes with no noise give exact ties.
         #[test]
         fn the_matches_are_opencvs_brute_force_ones(
             prototypes in prop::collection::vec(prop::collection::vec(any::<u8>(), DESCRIPTOR_LEN), 1..6),
             picks in prop::collection::vec((0usize..6, 0u8..40, any::<u8>()), 1..12),
-            (n, m) in (0usize..200, 0usize..200),
+            (n, m) in (0usize..200, 0usize..800),
             ratio in prop::sample::select(vec![0.6f32, 0.8, 0.85, 0.95, 1.0]),
         ) {
             let a = descriptors(n, &prototypes, &picks);
