@@ -124,6 +124,9 @@ pub fn mine(args: &MineArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     for v in &args.videos {
+        if v.is_dir() {
+            bail!("{}: is a directory, not a video file", v.display());
+        }
         if !v.is_file() {
             bail!("{}: no such video file", v.display());
         }

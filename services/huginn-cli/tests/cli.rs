@@ -426,7 +426,14 @@ fn mine_then_eval_a_synthetic_video() {
             vec!["eval", "--truth", truth.to_str().unwrap(), "--db", empty_db.as_str()],
             "empty.db: not a Huginn database",
         ),
-        (vec!["mine", "/missing.mp4", "--db", db.as_str()], "/missing.mp4"),
+        (
+            vec!["mine", "/missing.mp4", "--db", db.as_str()],
+            "/missing.mp4: no such video file",
+        ),
+        (
+            vec!["mine", dir.path().to_str().unwrap(), "--db", db.as_str()],
+            "is a directory, not a video file",
+        ),
         // A flag's bad value is named by the flag, and a file's by the file (the config test).
         (
             vec!["mine", video.to_str().unwrap(), "--window", "1"],
