@@ -14,7 +14,7 @@ fn main() -> std::process::ExitCode {
     match huginn::run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("huginn: {e:#}");
+            eprintln!("huginn: {}", huginn::error_line(&e));
             std::process::ExitCode::FAILURE
         }
     }

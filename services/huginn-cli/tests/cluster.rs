@@ -168,7 +168,14 @@ fn errors_name_what_is_wrong_and_store_nothing() {
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
     assert!(!out.status.success() && err.contains("job 42 does not exist"), "{err}");
     let out = huginn("http://127.0.0.1:9", &["status", "1"]);
-    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot reach the coordinator at http://127.0.0.1:9"));
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(
+        err.contains("cannot reach the coordinator at http://127.0.0.1:9"),
+        "{err}"
+    );
+    // Each cause once: the connect error wraps one of the same message.
+    let causes: Vec<&str> = err.trim_end().split(": ").collect();
+    assert!(causes.windows(2).all(|w| w[0] != w[1]), "{err}");
     assert_eq!(db.query("SELECT count(*) FROM jobs"), "0");
     // Two files of one name are one id: the second is refused, naming both, and the first
     // is left as it was.
