@@ -33,6 +33,36 @@ fn a_worker_gives_up_on_a_missing_coordinator_with_a_clear_error() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("127.0.0.1:9") && err.contains("not serving"), "{err}");
+    // One line, named by the binary, with the cause in words rather than a status's Debug form.
+    assert!(
+        err.starts_with("huginn-worker: ") && err.trim_end().lines().count() == 1,
+        "{err}"
+    );
+    assert!(err.contains("Connection refused") && !err.contains("tonic::"), "{err}");
+}
+
+#[test]
+fn the_coordinator_names_a_missing_database_without_its_password() {
+    let (scheme, server) = huginn_tests::postgres_server()
+        .split_once("://")
+        .map(|(scheme, rest)| {
+            (
+                scheme.to_owned(),
+                rest.rsplit_once('@').map_or(rest, |(_, host)| host).to_owned(),
+            )
+        })
+        .unwrap();
+    let url = format!("{scheme}://postgres:s3cr3t@{server}/huginn_no_such_database");
+    let out = Command::new(binary("huginn-coordinator"))
+        .args(["--listen", "127.0.0.1:0", "--database-url", &url])
+        .env("HUGINN_LOG", "warn")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    let named = format!("cannot connect to the database at {scheme}://{server}/huginn_no_such_database");
+    assert!(err.starts_with("huginn-coordinator: ") && err.contains(&named), "{err}");
+    assert!(!err.contains("s3cr3t"), "{err}");
 }
 
 #[test]

@@ -1,4 +1,23 @@
-//! Plumbing shared by the coordinator and the worker, so both start and stop the same way.
+//! Plumbing shared by the binaries (the coordinator, the worker and `huginn`), so that they start,
+//! stop and report a failure the same way.
+
+/// An error and its causes on one line, as the binaries print them: each cause after a colon, but
+/// not one whose words the line already ends with. Why: some libraries' errors repeat their
+/// source in their own message, or wrap an error of the same message (tonic's connect error
+/// read "tcp connect error: tcp connect error: Connection refused"), and a cause said twice
+/// reads as two failures. An `anyhow::Error` is passed as `&*error`.
+pub fn error_line(error: &(dyn std::error::Error + 'static)) -> String {
+    let mut line = error.to_string();
+    let mut source = error.source();
+    while let Some(cause) = source {
+        let said = cause.to_string();
+        if !line.ends_with(&said) {
+            line = format!("{line}: {said}");
+        }
+        source = cause.source();
+    }
+    line
+}
 
 /// Logs to stderr, filtered by `HUGINN_LOG` (tracing's filter syntax), else `default`.
 pub fn init_tracing(default: &str) {
@@ -43,5 +62,52 @@ pub fn shutdown_signal() -> impl std::future::Future<Output = ()> + Send + 'stat
                 std::future::pending::<()>().await
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_line;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("{message}")]
+    struct Link {
+        message: &'static str,
+        #[source]
+        source: Option<Box<Link>>,
+    }
+
+    fn chain(messages: &[&'static str]) -> Link {
+        let link = messages
+            .iter()
+            .rev()
+            .fold(None, |source, &message| Some(Box::new(Link { message, source })));
+        *link.expect("one message at least")
+    }
+
+    #[test]
+    fn each_cause_is_said_once() {
+        let said = |messages: &[&'static str]| error_line(&chain(messages));
+        assert_eq!(
+            said(&[
+                "cannot reach it",
+                "transport error",
+                "tcp connect error",
+                "tcp connect error",
+                "refused"
+            ]),
+            "cannot reach it: transport error: tcp connect error: refused"
+        );
+        // A message that already ends with its source's words does not say them again.
+        assert_eq!(said(&["a.toml: No such file", "No such file"]), "a.toml: No such file");
+        // Nor is a cause that merely holds the same words elsewhere dropped.
+        assert_eq!(
+            said(&["timed out reading", "timed out"]),
+            "timed out reading: timed out"
+        );
+        assert_eq!(said(&["alone"]), "alone");
+        // Through anyhow, context and all.
+        let wrapped = anyhow::Error::new(chain(&["inner", "inner"])).context("outer");
+        assert_eq!(error_line(&*wrapped), "outer: inner");
     }
 }

@@ -177,23 +177,6 @@ pub struct DemoArgs {
     pub db: Option<String>,
 }
 
-/// An error and its causes on one line, as `huginn` prints them: each cause after a colon, but
-/// not one whose words the line already ends with. Why: some libraries' errors repeat their
-/// source in their own message, or wrap an error of the same message (tonic's connect error
-/// read "tcp connect error: tcp connect error: Connection refused"), and a cause said twice
-/// reads as two failures.
-pub fn error_line(error: &anyhow::Error) -> String {
-    let mut line = String::new();
-    for cause in error.chain().map(ToString::to_string) {
-        if line.is_empty() {
-            line = cause;
-        } else if !line.ends_with(&cause) {
-            line = format!("{line}: {cause}");
-        }
-    }
-    line
-}
-
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Demo(args) => demo(&args),
@@ -432,50 +415,4 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         args.out.join("huginn.db").display()
     );
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::error_line;
-
-    #[derive(Debug, thiserror::Error)]
-    #[error("{message}")]
-    struct Link {
-        message: &'static str,
-        #[source]
-        source: Option<Box<Link>>,
-    }
-
-    fn chain(messages: &[&'static str]) -> anyhow::Error {
-        let link = messages
-            .iter()
-            .rev()
-            .fold(None, |source, &message| Some(Box::new(Link { message, source })));
-        anyhow::Error::new(*link.expect("one message at least"))
-    }
-
-    #[test]
-    fn each_cause_is_said_once() {
-        assert_eq!(
-            error_line(&chain(&[
-                "cannot reach it",
-                "transport error",
-                "tcp connect error",
-                "tcp connect error",
-                "refused"
-            ])),
-            "cannot reach it: transport error: tcp connect error: refused"
-        );
-        // A message that already ends with its source's words does not say them again.
-        assert_eq!(
-            error_line(&chain(&["a.toml: No such file", "No such file"])),
-            "a.toml: No such file"
-        );
-        // Nor is a cause that merely contains the same words elsewhere dropped.
-        assert_eq!(
-            error_line(&chain(&["timed out reading", "timed out"])),
-            "timed out reading: timed out"
-        );
-        assert_eq!(error_line(&anyhow::anyhow!("alone")), "alone");
-    }
 }

@@ -14,7 +14,7 @@ fn main() -> std::process::ExitCode {
     match huginn::run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("huginn: {}", huginn::error_line(&e));
+            eprintln!("huginn: {}", huginn_service::error_line(&*e));
             std::process::ExitCode::FAILURE
         }
     }

@@ -228,7 +228,11 @@ async fn serve(
     // Migrations first: a coordinator never serves against an old schema.
     let store = huginn_store::Store::connect_waiting(&config.database_url, huginn_store::WAIT_FOR_DATABASE)
         .await
-        .map_err(|e| anyhow::anyhow!("cannot connect to the database: {e}"))?;
+        .map_err(|e| {
+            // Named without the URL's user info: the password may be in it, and this reaches logs.
+            let at = huginn_store::redacted_source(&config.database_url);
+            anyhow::anyhow!("cannot connect to the database at {at}: {e}")
+        })?;
     store.migrate().await?;
     let queue = queue::Queue::connect(&config.redis_url, &config.redis_prefix).await?;
     let settings = service::LeaseSettings {

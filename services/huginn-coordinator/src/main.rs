@@ -3,9 +3,18 @@
 use clap::Parser;
 
 #[tokio::main]
-async fn main() -> anyhow::Result<()> {
+async fn main() -> std::process::ExitCode {
     let config = huginn_coordinator::Config::parse();
     huginn_service::init_tracing("info");
-    config.validate()?;
-    huginn_coordinator::run(config, huginn_service::shutdown_signal()).await
+    let run = async {
+        config.validate()?;
+        huginn_coordinator::run(config, huginn_service::shutdown_signal()).await
+    };
+    match run.await {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("huginn-coordinator: {}", huginn_service::error_line(&*e));
+            std::process::ExitCode::FAILURE
+        }
+    }
 }

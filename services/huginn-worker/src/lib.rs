@@ -100,6 +100,16 @@ fn channel(config: &Config) -> anyhow::Result<tonic::transport::Channel> {
     )
 }
 
+/// A gRPC status as an operator reads it: what failed underneath, where the channel failed,
+/// else the coordinator's message and code. Why: a status's own Display is close to its Debug
+/// form (`code: '…', message: "…", source: tonic::transport::Error(…)`).
+fn status_line(status: &tonic::Status) -> String {
+    match std::error::Error::source(status) {
+        Some(cause) => huginn_service::error_line(cause),
+        None => format!("{} ({:?})", status.message(), status.code()),
+    }
+}
+
 /// One health check of the coordinator.
 pub async fn coordinator_status(config: &Config) -> anyhow::Result<ServingStatus> {
     let channel = channel(config)?;
@@ -109,7 +119,8 @@ pub async fn coordinator_status(config: &Config) -> anyhow::Result<ServingStatus
         client.check(HealthCheckRequest { service: String::new() }),
     )
     .await
-    .map_err(|_| anyhow::anyhow!("no answer within 5 s"))??
+    .map_err(|_| anyhow::anyhow!("no answer within 5 s"))?
+    .map_err(|status| anyhow::anyhow!(status_line(&status)))?
     .into_inner();
     Ok(ServingStatus::try_from(response.status).unwrap_or(ServingStatus::Unknown))
 }
@@ -122,7 +133,7 @@ async fn wait_until_serving(config: &Config) -> anyhow::Result<()> {
         let last = match coordinator_status(config).await {
             Ok(ServingStatus::Serving) => return Ok(()),
             Ok(status) => format!("status {status:?}"),
-            Err(e) => format!("{e}"),
+            Err(e) => huginn_service::error_line(&*e),
         };
         if tokio::time::Instant::now() + delay > deadline {
             anyhow::bail!(
@@ -164,7 +175,11 @@ pub async fn run(config: Config, shutdown: impl Future<Output = ()>) -> anyhow::
     })?;
     let store = huginn_store::Store::connect_waiting(&url, huginn_store::WAIT_FOR_DATABASE)
         .await
-        .map_err(|e| anyhow::anyhow!("cannot connect to the database: {e}"))?;
+        .map_err(|e| {
+            // Named without the URL's user info: the password may be in it, and this reaches logs.
+            let at = huginn_store::redacted_source(&url);
+            anyhow::anyhow!("cannot connect to the database at {at}: {e}")
+        })?;
     let token =
         huginn_proto::client::BearerToken::new(config.token.as_deref(), "worker").map_err(anyhow::Error::msg)?;
     let work = WorkClient::with_interceptor(channel(&config)?, token);
