@@ -60,7 +60,7 @@ fn the_coordinator_names_a_missing_database_without_its_password() {
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    let named = format!("cannot connect to the database at {scheme}://{server}/huginn_no_such_database");
+    let named = format!("cannot connect to the database at {scheme}://postgres:…@{server}/huginn_no_such_database");
     assert!(err.starts_with("huginn-coordinator: ") && err.contains(&named), "{err}");
     assert!(!err.contains("s3cr3t"), "{err}");
 }

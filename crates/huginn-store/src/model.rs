@@ -107,6 +107,39 @@ pub fn redacted_source(uri: &str) -> String {
     format!("{scheme}://{host}{path}{}", if cut { "?…" } else { "" })
 }
 
+/// A database URL as messages may show it: a password in its user info or its query
+/// (`password=`) replaced by `…`, the rest as it is, so that the user, host, port and database
+/// still say which one. An error naming the database reaches terminals, CI logs and the
+/// services' logs.
+pub fn shown_database_url(url: &str) -> String {
+    let Some((scheme, rest)) = url.split_once("://") else {
+        return url.to_owned();
+    };
+    let (before_query, query) = match rest.split_once('?') {
+        Some((before, query)) => (before, Some(query)),
+        None => (rest, None),
+    };
+    let (authority, path) = before_query.split_at(before_query.find('/').unwrap_or(before_query.len()));
+    let authority = match authority.rsplit_once('@') {
+        Some((user_info, host)) => match user_info.split_once(':') {
+            Some((user, _password)) => format!("{user}:…@{host}"),
+            None => authority.to_owned(),
+        },
+        None => authority.to_owned(),
+    };
+    let query = query.map(|q| {
+        let parameters: Vec<String> = q
+            .split('&')
+            .map(|p| match p.split_once('=') {
+                Some((key, _)) if key.eq_ignore_ascii_case("password") => format!("{key}=…"),
+                _ => p.to_owned(),
+            })
+            .collect();
+        format!("?{}", parameters.join("&"))
+    });
+    format!("{scheme}://{authority}{path}{}", query.unwrap_or_default())
+}
+
 /// One sampled frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrameRow {
@@ -408,7 +441,29 @@ impl VideoResults {
 
 #[cfg(test)]
 mod tests {
-    use super::{redacted_source, same_source};
+    use super::{redacted_source, same_source, shown_database_url};
+
+    #[test]
+    fn a_database_url_is_shown_without_its_password() {
+        for (url, shown) in [
+            ("postgres://huginn@db:5432/huginn", "postgres://huginn@db:5432/huginn"),
+            (
+                "postgres://huginn:s3cr3t@db:5432/huginn",
+                "postgres://huginn:…@db:5432/huginn",
+            ),
+            // A password may hold an @; the host is what follows the last one.
+            ("postgres://huginn:s3@cr3t@db/huginn", "postgres://huginn:…@db/huginn"),
+            (
+                "postgres://db/huginn?sslmode=require&password=s3cr3t",
+                "postgres://db/huginn?sslmode=require&password=…",
+            ),
+            ("postgres://u:s3cr3t@db", "postgres://u:…@db"),
+            ("sqlite:huginn.db", "sqlite:huginn.db"),
+            ("sqlite://huginn.db?mode=rwc", "sqlite://huginn.db?mode=rwc"),
+        ] {
+            assert_eq!(shown_database_url(url), shown, "{url}");
+        }
+    }
 
     #[test]
     fn a_source_is_shown_without_its_query_fragment_or_user_info() {

@@ -85,13 +85,15 @@ fn block_on<F: std::future::Future>(future: F) -> anyhow::Result<F::Output> {
 }
 
 fn migrate(args: &MigrateArgs) -> anyhow::Result<()> {
+    // Named without its password.
+    let db = huginn_store::shown_database_url(&args.db);
     block_on(async {
         let store = huginn_store::Store::connect(&args.db).await?;
         store.migrate().await?;
-        println!("{}: schema is up to date ({})", args.db, store.backend_name());
+        println!("{db}: schema is up to date ({})", store.backend_name());
         anyhow::Ok(())
     })?
-    .with_context(|| format!("migrating {}", args.db))
+    .with_context(|| format!("migrating {db}"))
 }
 
 #[derive(Debug, Args)]

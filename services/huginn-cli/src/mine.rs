@@ -209,8 +209,11 @@ pub fn mine_videos(
     let config = miner.config().clone();
     let parameters = config.run_parameters(&miner.model_name());
     let sources = refuse_shared_ids(videos)?;
+    // Messages name the database without its password.
+    let db_url = db;
+    let db = huginn_store::shown_database_url(db_url);
     let store = block_on(async {
-        let store = Store::connect(db).await.with_context(|| format!("opening {db}"))?;
+        let store = Store::connect(db_url).await.with_context(|| format!("opening {db}"))?;
         store.migrate().await?;
         anyhow::Ok(store)
     })??;
@@ -391,10 +394,12 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<Evaluation> {
         .video
         .clone()
         .unwrap_or_else(|| video_id(Path::new(&truth.video.file)));
+    // Messages name the database without its password.
+    let db = huginn_store::shown_database_url(&args.db);
     let (pairs, frame_pairs, summary, times, parameters) = block_on(async {
         let store = Store::open_existing(&args.db)
             .await
-            .with_context(|| format!("opening {}", args.db))?;
+            .with_context(|| format!("opening {db}"))?;
         let pairs = store.stored_pairs(&id).await?;
         let frame_pairs = store.stored_frame_pairs(&id).await?;
         let summary = store.summary(&id).await?;
@@ -403,19 +408,18 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<Evaluation> {
         anyhow::Ok((pairs, frame_pairs, summary, times, parameters))
     })??;
     if times.is_empty() {
-        bail!("{}: video {id} has no mined frames (run huginn mine first)", args.db);
+        bail!("{db}: video {id} has no mined frames (run huginn mine first)");
     }
     // The truth's pairs are counted over the window and views the video was mined with: with
     // any others, recall and precision would measure a search that never ran.
-    let config = MineConfig::from_stored(&parameters).with_context(|| format!("{}: video {id}", args.db))?;
+    let config = MineConfig::from_stored(&parameters).with_context(|| format!("{db}: video {id}"))?;
     if let Some(path) = &args.config {
         let given = MineConfig::load(path)?;
         let differ = differences(&what_eval_reads(&config), &what_eval_reads(&given), "there");
         if !differ.is_empty() {
             bail!(
-                "{}: video {id} was mined with other settings than {} says ({}); leave --config out \
+                "{db}: video {id} was mined with other settings than {} says ({}); leave --config out \
                  to evaluate it as it was mined",
-                args.db,
                 path.display(),
                 differ.join(", ")
             );

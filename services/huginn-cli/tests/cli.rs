@@ -401,16 +401,45 @@ fn mine_then_eval_a_synthetic_video() {
     std::fs::write(&empty, b"").unwrap();
     let empty_db = format!("sqlite:{}", empty.display());
     // Where no Postgres listens, the cause at once (not 30 s later, "pool timed out").
-    let nowhere = format!("postgres://postgres@127.0.0.1:{}/postgres", huginn_tests::free_port());
-    for args in [
-        vec!["eval", "--truth", truth.to_str().unwrap(), "--db", nowhere.as_str()],
-        vec!["mine", video.to_str().unwrap(), "--db", nowhere.as_str()],
+    let port = huginn_tests::free_port();
+    let nowhere = format!("postgres://postgres@127.0.0.1:{port}/postgres");
+    // A password in the URL is not repeated in the message.
+    let with_password = format!("postgres://postgres:s3cr3t@127.0.0.1:{port}/postgres");
+    let shown = format!("postgres://postgres:…@127.0.0.1:{port}/postgres");
+    for (args, named) in [
+        (
+            vec!["eval", "--truth", truth.to_str().unwrap(), "--db", nowhere.as_str()],
+            &nowhere,
+        ),
+        (
+            vec!["mine", video.to_str().unwrap(), "--db", nowhere.as_str()],
+            &nowhere,
+        ),
+        (
+            vec![
+                "eval",
+                "--truth",
+                truth.to_str().unwrap(),
+                "--db",
+                with_password.as_str(),
+            ],
+            &shown,
+        ),
+        (
+            vec!["mine", video.to_str().unwrap(), "--db", with_password.as_str()],
+            &shown,
+        ),
+        (vec!["migrate", "--db", with_password.as_str()], &shown),
     ] {
         let started = std::time::Instant::now();
         let out = huginn(&args);
         let said = text(&out);
         assert!(!out.status.success(), "{args:?}");
-        assert!(said.contains(&nowhere) && said.contains("refused"), "{args:?}: {said}");
+        assert!(
+            said.contains(named.as_str()) && said.contains("refused"),
+            "{args:?}: {said}"
+        );
+        assert!(!said.contains("s3cr3t"), "{args:?}: {said}");
         assert!(
             started.elapsed() < std::time::Duration::from_secs(10),
             "{args:?}: {:?}",

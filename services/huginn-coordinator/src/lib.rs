@@ -229,8 +229,8 @@ async fn serve(
     let store = huginn_store::Store::connect_waiting(&config.database_url, huginn_store::WAIT_FOR_DATABASE)
         .await
         .map_err(|e| {
-            // Named without the URL's user info: the password may be in it, and this reaches logs.
-            let at = huginn_store::redacted_source(&config.database_url);
+            // Named without its password: this reaches logs.
+            let at = huginn_store::shown_database_url(&config.database_url);
             anyhow::anyhow!("cannot connect to the database at {at}: {e}")
         })?;
     store.migrate().await?;

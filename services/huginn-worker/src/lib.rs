@@ -176,8 +176,8 @@ pub async fn run(config: Config, shutdown: impl Future<Output = ()>) -> anyhow::
     let store = huginn_store::Store::connect_waiting(&url, huginn_store::WAIT_FOR_DATABASE)
         .await
         .map_err(|e| {
-            // Named without the URL's user info: the password may be in it, and this reaches logs.
-            let at = huginn_store::redacted_source(&url);
+            // Named without its password: this reaches logs.
+            let at = huginn_store::shown_database_url(&url);
             anyhow::anyhow!("cannot connect to the database at {at}: {e}")
         })?;
     let token =
