@@ -50,6 +50,7 @@ pub enum StoreError {
         row: String,
         problem: String,
     },
+    /// `url` as [`shown_database_url`] shows it: without its password.
     #[error("database URL {url:?} is not supported (expected postgres://… or sqlite:…)")]
     UnsupportedUrl { url: String },
     #[error("no such database (a reader never creates one; mine into it first)")]
@@ -443,7 +444,9 @@ impl Store {
                 .await?;
             Backend::Sqlite(pool)
         } else {
-            return Err(StoreError::UnsupportedUrl { url: url.to_owned() });
+            return Err(StoreError::UnsupportedUrl {
+                url: shown_database_url(url),
+            });
         };
         Ok(Self { backend })
     }

@@ -460,6 +460,10 @@ fn mine_then_eval_a_synthetic_video() {
             "/missing.mp4: no such video file",
         ),
         (
+            vec!["mine", video.to_str().unwrap(), "--db", "mysql://u:s3cr3t@h/db"],
+            "opening mysql://u:…@h/db: database URL \"mysql://u:…@h/db\" is not supported",
+        ),
+        (
             vec!["mine", dir.path().to_str().unwrap(), "--db", db.as_str()],
             "is a directory, not a video file",
         ),
