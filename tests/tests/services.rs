@@ -108,12 +108,17 @@ fn the_coordinator_names_an_unreachable_redis() {
             "--database-url",
             &db.url(),
             "--redis-url",
-            "redis://127.0.0.1:9",
+            "redis://:s3cr3t@127.0.0.1:9",
         ])
         .env("HUGINN_LOG", "warn")
         .output()
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("cannot connect to Redis at redis://127.0.0.1:9"), "{err}");
+    // Named without its password.
+    assert!(
+        err.contains("cannot connect to Redis at redis://:…@127.0.0.1:9"),
+        "{err}"
+    );
+    assert!(!err.contains("s3cr3t"), "{err}");
 }

@@ -107,10 +107,10 @@ pub fn redacted_source(uri: &str) -> String {
     format!("{scheme}://{host}{path}{}", if cut { "?…" } else { "" })
 }
 
-/// A database URL as messages may show it: a password in its user info or its query
-/// (`password=`) replaced by `…`, the rest as it is, so that the user, host, port and database
-/// still say which one. An error naming the database reaches terminals, CI logs and the
-/// services' logs.
+/// A database URL (Postgres, SQLite, Redis) as messages may show it: a password in its user
+/// info or its query (`password=`) replaced by `…`, the rest as it is, so that the user, host,
+/// port and database still say which one. An error naming the database reaches terminals, CI
+/// logs and the services' logs.
 pub fn shown_database_url(url: &str) -> String {
     let Some((scheme, rest)) = url.split_once("://") else {
         return url.to_owned();

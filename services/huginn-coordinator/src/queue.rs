@@ -166,14 +166,16 @@ fn claims_from(triples: &[String], workers: impl Iterator<Item = String>) -> Vec
 
 impl Queue {
     pub async fn connect(url: &str, prefix: &str) -> anyhow::Result<Self> {
-        let client = redis::Client::open(url).map_err(|e| anyhow::anyhow!("Redis URL {url:?} is not valid: {e}"))?;
+        // Named without its password (`redis://:…@host`): this reaches logs.
+        let shown = huginn_store::shown_database_url(url);
+        let client = redis::Client::open(url).map_err(|e| anyhow::anyhow!("Redis URL {shown:?} is not valid: {e}"))?;
         let config = redis::aio::ConnectionManagerConfig::new()
             .set_connection_timeout(Some(std::time::Duration::from_secs(5)))
             .set_response_timeout(Some(std::time::Duration::from_secs(10)))
             .set_number_of_retries(2);
         let conn = ConnectionManager::new_with_config(client, config)
             .await
-            .map_err(|e| anyhow::anyhow!("cannot connect to Redis at {url}: {e}"))?;
+            .map_err(|e| anyhow::anyhow!("cannot connect to Redis at {shown}: {e}"))?;
         let keys = ["ready", "delayed", "leased"].map(|k| format!("{prefix}:{k}"));
         Ok(Self {
             conn,
