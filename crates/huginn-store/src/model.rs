@@ -115,17 +115,19 @@ pub fn shown_database_url(url: &str) -> String {
     let Some((scheme, rest)) = url.split_once("://") else {
         return url.to_owned();
     };
-    let (before_query, query) = match rest.split_once('?') {
-        Some((before, query)) => (before, Some(query)),
-        None => (rest, None),
+    // User info runs to the last `@`, wherever the first `/` or `?` is: a password typed
+    // without percent-encoding may hold either, and mistaking one for the path would show it.
+    let (user_info, after) = match rest.rsplit_once('@') {
+        Some((user_info, after)) => (Some(user_info), after),
+        None => (None, rest),
     };
-    let (authority, path) = before_query.split_at(before_query.find('/').unwrap_or(before_query.len()));
-    let authority = match authority.rsplit_once('@') {
-        Some((user_info, host)) => match user_info.split_once(':') {
-            Some((user, _password)) => format!("{user}:…@{host}"),
-            None => authority.to_owned(),
-        },
-        None => authority.to_owned(),
+    let user_info = user_info.map(|u| match u.split_once(':') {
+        Some((user, _password)) => format!("{user}:…@"),
+        None => format!("{u}@"),
+    });
+    let (before_query, query) = match after.split_once('?') {
+        Some((before, query)) => (before, Some(query)),
+        None => (after, None),
     };
     let query = query.map(|q| {
         let parameters: Vec<String> = q
@@ -137,7 +139,11 @@ pub fn shown_database_url(url: &str) -> String {
             .collect();
         format!("?{}", parameters.join("&"))
     });
-    format!("{scheme}://{authority}{path}{}", query.unwrap_or_default())
+    format!(
+        "{scheme}://{}{before_query}{}",
+        user_info.unwrap_or_default(),
+        query.unwrap_or_default()
+    )
 }
 
 /// One sampled frame.
@@ -451,8 +457,10 @@ mod tests {
                 "postgres://huginn:s3cr3t@db:5432/huginn",
                 "postgres://huginn:…@db:5432/huginn",
             ),
-            // A password may hold an @; the host is what follows the last one.
+            // A password may hold an @, a / or a ? typed as they are; the host follows the
+            // last @.
             ("postgres://huginn:s3@cr3t@db/huginn", "postgres://huginn:…@db/huginn"),
+            ("postgres://huginn:s3/cr?3t@db/huginn", "postgres://huginn:…@db/huginn"),
             (
                 "postgres://db/huginn?sslmode=require&password=s3cr3t",
                 "postgres://db/huginn?sslmode=require&password=…",
