@@ -260,6 +260,14 @@ macro_rules! dialect_neutral_queries {
             Ok(rows.into_iter().map(|(t,)| t).collect())
         }
 
+        pub(crate) async fn mined_video_ids(pool: &$pool, limit: i64) -> Result<Vec<String>, StoreError> {
+            let rows: Vec<(String,)> = sqlx::query_as("SELECT id FROM videos WHERE state = 'done' ORDER BY id LIMIT $1")
+                .bind(limit)
+                .fetch_all(pool)
+                .await?;
+            Ok(rows.into_iter().map(|(id,)| id).collect())
+        }
+
         pub(crate) async fn summary(pool: &$pool, video_id: &str) -> Result<Option<serde_json::Value>, StoreError> {
             let text: Option<(Option<String>,)> = sqlx::query_as("SELECT CAST(summary AS TEXT) FROM videos WHERE id = $1")
                 .bind(video_id)

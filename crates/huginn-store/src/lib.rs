@@ -591,12 +591,19 @@ impl Store {
         dispatch!(self, pool => backend::stored_pairs(pool, video_id).await)
     }
 
-    /// The times of a video's stored frames, in frame order.
     /// A video's frame pairs, in frame order; empty for an unknown video.
     pub async fn stored_frame_pairs(&self, video_id: &str) -> Result<Vec<StoredFramePair>, StoreError> {
         dispatch!(self, pool => backend::stored_frame_pairs(pool, video_id).await)
     }
 
+    /// The ids of up to `limit` mined videos (state `done`), in id order: what a reader that
+    /// was given an unknown id can offer instead.
+    pub async fn mined_video_ids(&self, limit: usize) -> Result<Vec<String>, StoreError> {
+        let limit = i64::try_from(limit).unwrap_or(i64::MAX);
+        dispatch!(self, pool => backend::mined_video_ids(pool, limit).await)
+    }
+
+    /// The times of a video's stored frames, in frame order.
     pub async fn frame_times(&self, video_id: &str) -> Result<Vec<f64>, StoreError> {
         dispatch!(self, pool => backend::frame_times(pool, video_id).await)
     }

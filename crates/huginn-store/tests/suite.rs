@@ -237,6 +237,9 @@ async fn a_commit_stores_everything_and_marks_the_video_done(t: &TestStore) {
     );
     assert_eq!(v.source_uri, "file:///videos/v0.mp4");
     assert_eq!(s.video("v1").await.unwrap().state, "queued");
+    // Only a mined video is offered to a reader that named an unknown one, up to the limit.
+    assert_eq!(s.mined_video_ids(10).await.unwrap(), ["v0"]);
+    assert!(s.mined_video_ids(0).await.unwrap().is_empty());
     // The pairs' parameter set is what the video was mined with; one without pairs yet has
     // its job's.
     let other = s.parameter_set(&json!({"window": 5})).await.unwrap();

@@ -400,6 +400,17 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<Evaluation> {
         let store = Store::open_existing(&args.db)
             .await
             .with_context(|| format!("opening {db}"))?;
+        if let Err(huginn_store::StoreError::UnknownVideo(_)) = store.video(&id).await {
+            // Say what it does hold: the id is the mined file's name, and the truth's may differ.
+            const SHOWN: usize = 10;
+            let ids = store.mined_video_ids(SHOWN + 1).await?;
+            let held = match ids.len() {
+                0 => "no mined video".to_owned(),
+                n if n > SHOWN => format!("mined videos {}, …", ids[..SHOWN].join(", ")),
+                _ => format!("mined videos {}", ids.join(", ")),
+            };
+            bail!("{db} holds no video {id:?} ({held}); --video ID names the one to evaluate");
+        }
         let pairs = store.stored_pairs(&id).await?;
         let frame_pairs = store.stored_frame_pairs(&id).await?;
         let summary = store.summary(&id).await?;

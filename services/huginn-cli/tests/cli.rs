@@ -480,6 +480,19 @@ fn mine_then_eval_a_synthetic_video() {
             vec!["eval", "--truth", "/missing.json", "--db", db.as_str()],
             "/missing.json",
         ),
+        // An id the database does not hold: it says which it does.
+        (
+            vec![
+                "eval",
+                "--truth",
+                truth.to_str().unwrap(),
+                "--db",
+                db.as_str(),
+                "--video",
+                "nope",
+            ],
+            "holds no video \"nope\" (mined videos video.mp4); --video ID names the one to evaluate",
+        ),
     ] {
         let out = huginn(&args);
         assert!(!out.status.success(), "{args:?}");
