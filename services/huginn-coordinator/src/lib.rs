@@ -120,6 +120,17 @@ impl Config {
                 anyhow::bail!("{flag} {v} must be a non-negative number of seconds");
             }
         }
+        if self.max_attempts == 0 {
+            anyhow::bail!("--max-attempts 0 must be at least 1");
+        }
+        if self.backoff_base_seconds > self.backoff_cap_seconds {
+            anyhow::bail!(
+                "--backoff-base-seconds {} is longer than --backoff-cap-seconds {}",
+                self.backoff_base_seconds,
+                self.backoff_cap_seconds
+            );
+        }
+        // What the policy itself refuses, should it refuse more than the flags above.
         self.retry_policy().validate().map_err(|e| anyhow::anyhow!(e))?;
         Ok(())
     }
@@ -406,5 +417,23 @@ mod tests {
         c.validate().unwrap();
         c.worker_token = Some("short".into());
         assert!(c.validate().unwrap_err().to_string().contains("at least 16"));
+    }
+
+    #[test]
+    fn a_bad_retry_setting_is_named_by_its_flag() {
+        let said = |change: &dyn Fn(&mut Config)| {
+            let mut c = Config::local("postgres://x", "redis://x", "p");
+            change(&mut c);
+            c.validate().unwrap_err().to_string()
+        };
+        assert_eq!(said(&|c| c.max_attempts = 0), "--max-attempts 0 must be at least 1");
+        assert_eq!(
+            said(&|c| (c.backoff_base_seconds, c.backoff_cap_seconds) = (10.0, 5.0)),
+            "--backoff-base-seconds 10 is longer than --backoff-cap-seconds 5"
+        );
+        assert_eq!(
+            said(&|c| c.lease_seconds = 0.0),
+            "--lease-seconds 0 must be at least 0.05"
+        );
     }
 }

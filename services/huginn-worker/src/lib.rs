@@ -46,8 +46,8 @@ pub struct Config {
     /// How this worker is named in attempts and logs (default: host name and process id).
     #[arg(long, env = "HUGINN_WORKER_ID")]
     pub worker_id: Option<String>,
-    /// Videos mined at once.
-    #[arg(long, env = "HUGINN_CONCURRENCY", default_value_t = 1)]
+    /// Videos mined at once (at least 1).
+    #[arg(long, env = "HUGINN_CONCURRENCY", default_value_t = 1, value_parser = at_least_one)]
     pub concurrency: usize,
     /// Folders file:// sources may be read from, separated by ':'.
     #[arg(long, env = "HUGINN_ALLOW_ROOTS", value_delimiter = ':')]
@@ -98,6 +98,15 @@ fn channel(config: &Config) -> anyhow::Result<tonic::transport::Channel> {
             .timeout(Duration::from_secs(60))
             .connect_lazy(),
     )
+}
+
+/// `--concurrency`: a count of slots, of which a worker needs one at least.
+fn at_least_one(text: &str) -> Result<usize, String> {
+    match text.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".to_owned()),
+        Ok(n) => Ok(n),
+        Err(e) => Err(e.to_string()),
+    }
 }
 
 /// A gRPC status as an operator reads it: what failed underneath, where the channel failed,
@@ -601,5 +610,23 @@ async fn renew_loop(
             // The coordinator may be restarting; the lease lives until its deadline.
             Err(e) => tracing::warn!(video_id = %lease.video_id, "renew: {}", e.message()),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Config;
+    use clap::Parser;
+
+    #[test]
+    fn no_slots_is_refused_by_the_flag() {
+        let refused = Config::try_parse_from(["huginn-worker", "--concurrency", "0"]).unwrap_err();
+        let said = refused.to_string();
+        assert!(
+            said.contains("--concurrency") && said.contains("must be at least 1"),
+            "{said}"
+        );
+        let config = Config::try_parse_from(["huginn-worker", "--concurrency", "3"]).unwrap();
+        assert_eq!(config.concurrency, 3);
     }
 }
