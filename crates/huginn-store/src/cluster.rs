@@ -669,13 +669,39 @@ impl Cluster {
 
     /// Queues dead and failed videos again with no attempts used (their last error stays
     /// until they next fail or succeed). Videos of cancelled jobs stay dead. Returns what
-    /// Redis must now hold.
+    /// Redis must now hold. A video or job named that the store does not hold is an error
+    /// ([`StoreError::UnknownVideo`], [`StoreError::UnknownJob`]) and nothing is queued: a
+    /// mistyped id should not read as "nothing to retry".
     pub async fn retry(&self, selection: &RetrySelection) -> Result<Vec<QueueEntry>, StoreError> {
         let (ids, job_id, all): (Vec<String>, i64, bool) = match selection {
             RetrySelection::Videos(ids) => (ids.clone(), 0, false),
             RetrySelection::Job(job) => (Vec::new(), *job, false),
             RetrySelection::All => (Vec::new(), 0, true),
         };
+        if !ids.is_empty() {
+            let known: Vec<(String,)> = sqlx::query_as("SELECT id FROM videos WHERE id = ANY($1)")
+                .bind(&ids)
+                .fetch_all(&self.pool)
+                .await?;
+            let known: std::collections::HashSet<String> = known.into_iter().map(|(id,)| id).collect();
+            let unknown: Vec<&str> = ids
+                .iter()
+                .filter(|id| !known.contains(*id))
+                .map(String::as_str)
+                .collect();
+            if !unknown.is_empty() {
+                return Err(StoreError::UnknownVideo(unknown.join(", ")));
+            }
+        }
+        if job_id > 0 {
+            let (exists,): (bool,) = sqlx::query_as("SELECT EXISTS (SELECT 1 FROM jobs WHERE id = $1)")
+                .bind(job_id)
+                .fetch_one(&self.pool)
+                .await?;
+            if !exists {
+                return Err(StoreError::UnknownJob(job_id));
+            }
+        }
         // RETURNING gives what Redis needs directly (the same columns as QUEUE_ENTRY_SELECT).
         let rows = sqlx::query(
             "UPDATE videos v SET state = 'queued', attempts = 0, updated_at = now()

@@ -47,6 +47,11 @@ impl Remote {
     }
 }
 
+/// "1 video", "2 videos".
+fn videos(n: u64) -> String {
+    format!("{n} video{}", if n == 1 { "" } else { "s" })
+}
+
 /// A failed RPC, said plainly.
 fn rpc(what: &str, status: tonic::Status) -> anyhow::Error {
     anyhow::anyhow!("{what}: {} ({:?})", status.message(), status.code())
@@ -136,8 +141,9 @@ pub fn submit(args: &SubmitArgs) -> anyhow::Result<()> {
             );
         } else if first.created {
             println!(
-                "job {}: {added} videos submitted{}",
+                "job {}: {} submitted{}",
                 first.job_id,
+                videos(added),
                 if known > 0 {
                     format!(" ({known} already known, left as they were)")
                 } else {
@@ -450,7 +456,7 @@ pub fn retry(args: &RetryArgs) -> anyhow::Result<()> {
             .await
             .map_err(|s| rpc("retry", s))?
             .into_inner();
-        println!("{} videos queued again", r.requeued);
+        println!("{} queued again", videos(r.requeued));
         anyhow::Ok(())
     })?
 }

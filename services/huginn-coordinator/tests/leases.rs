@@ -532,6 +532,28 @@ async fn a_video_dead_letters_after_its_attempts_crash_reclaims_included() {
         c.db.query("SELECT string_agg(outcome, ',' ORDER BY epoch) FROM attempts WHERE video_id = 'poison'"),
         "failed,lost,failed"
     );
+    // A retry naming a video or job the store does not hold is refused, and queues nothing,
+    // not even the dead video named beside the unknown one.
+    for (request, says) in [
+        (
+            pb::RetryRequest {
+                video_ids: vec!["poison".into(), "posion".into()],
+                ..Default::default()
+            },
+            "video posion is not known to the store",
+        ),
+        (
+            pb::RetryRequest {
+                job_id: 999,
+                ..Default::default()
+            },
+            "job 999 does not exist",
+        ),
+    ] {
+        let refused = c.jobs.retry(request).await.unwrap_err();
+        assert_eq!((refused.code(), refused.message()), (tonic::Code::NotFound, says));
+    }
+    assert_eq!(c.db.query("SELECT state FROM videos WHERE id = 'poison'"), "dead");
     // A retry gives it a fresh set of attempts.
     let retried = c
         .jobs
