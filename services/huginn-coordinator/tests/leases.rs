@@ -554,6 +554,15 @@ async fn a_video_dead_letters_after_its_attempts_crash_reclaims_included() {
         assert_eq!((refused.code(), refused.message()), (tonic::Code::NotFound, says));
     }
     assert_eq!(c.db.query("SELECT state FROM videos WHERE id = 'poison'"), "dead");
+    let refused = c
+        .jobs
+        .list_dead(pb::ListDeadRequest { job_id: 999, limit: 0 })
+        .await
+        .unwrap_err();
+    assert_eq!(
+        (refused.code(), refused.message()),
+        (tonic::Code::NotFound, "job 999 does not exist")
+    );
     // A retry gives it a fresh set of attempts.
     let retried = c
         .jobs
