@@ -644,8 +644,13 @@ impl Cluster {
         rows.iter().map(queue_entry).collect()
     }
 
-    /// Dead and failed videos, oldest change first; `job_id` 0 means every job.
+    /// Dead and failed videos, oldest change first; `job_id` 0 means every job, and one the
+    /// store does not hold is [`StoreError::UnknownJob`].
     pub async fn dead_letters(&self, job_id: i64, limit: u32) -> Result<Vec<DeadLetter>, StoreError> {
+        // A job that does not exist is not one with no dead letters.
+        if job_id > 0 {
+            self.require_job(job_id).await?;
+        }
         let rows: Vec<(String, i64, String, i32, Option<String>)> = sqlx::query_as(
             "SELECT id, job_id, state, attempts, last_error FROM videos
              WHERE state IN ('dead', 'failed') AND ($1 = 0 OR job_id = $1)
@@ -665,6 +670,21 @@ impl Cluster {
                 last_error,
             })
             .collect())
+    }
+
+    /// [`StoreError::UnknownJob`] unless the store holds job `job_id`: for the readers and
+    /// writers that take a job id where 0 means every job, so a mistyped id is not read as a
+    /// job with nothing in it.
+    async fn require_job(&self, job_id: i64) -> Result<(), StoreError> {
+        let (exists,): (bool,) = sqlx::query_as("SELECT EXISTS (SELECT 1 FROM jobs WHERE id = $1)")
+            .bind(job_id)
+            .fetch_one(&self.pool)
+            .await?;
+        if exists {
+            Ok(())
+        } else {
+            Err(StoreError::UnknownJob(job_id))
+        }
     }
 
     /// Queues dead and failed videos again with no attempts used (their last error stays
@@ -694,13 +714,7 @@ impl Cluster {
             }
         }
         if job_id > 0 {
-            let (exists,): (bool,) = sqlx::query_as("SELECT EXISTS (SELECT 1 FROM jobs WHERE id = $1)")
-                .bind(job_id)
-                .fetch_one(&self.pool)
-                .await?;
-            if !exists {
-                return Err(StoreError::UnknownJob(job_id));
-            }
+            self.require_job(job_id).await?;
         }
         // RETURNING gives what Redis needs directly (the same columns as QUEUE_ENTRY_SELECT).
         let rows = sqlx::query(

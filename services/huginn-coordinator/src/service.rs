@@ -692,10 +692,6 @@ impl pb::jobs_server::Jobs for Coordinator {
                 n if n > 10_000 => return Err(Status::invalid_argument(format!("limit {n} is above 10000"))),
                 n => n,
             };
-            // A job that does not exist is not one with no dead letters.
-            if r.job_id > 0 && self.inner.cluster.job(r.job_id).await.map_err(store_status)?.is_none() {
-                return Err(Status::not_found(format!("job {} does not exist", r.job_id)));
-            }
             let dead = self
                 .inner
                 .cluster
