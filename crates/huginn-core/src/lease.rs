@@ -92,19 +92,29 @@ impl RetryPolicy {
         }
     }
 
-    /// Refuses settings that would make leases loop or never retry.
-    pub fn validate(&self) -> Result<(), String> {
+    /// Refuses settings that would make leases loop or never retry. Typed, so that a caller
+    /// can name the setting in its own terms (the coordinator names its flags).
+    pub fn validate(&self) -> Result<(), PolicyError> {
         if self.max_attempts == 0 {
-            return Err("max attempts must be at least 1".into());
+            return Err(PolicyError::NoAttempts);
         }
         if self.backoff_base > self.backoff_cap {
-            return Err(format!(
-                "the backoff base ({:?}) is longer than its cap ({:?})",
-                self.backoff_base, self.backoff_cap
-            ));
+            return Err(PolicyError::BaseOverCap {
+                base: self.backoff_base,
+                cap: self.backoff_cap,
+            });
         }
         Ok(())
     }
+}
+
+/// What [`RetryPolicy::validate`] refuses.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum PolicyError {
+    #[error("max attempts must be at least 1")]
+    NoAttempts,
+    #[error("the backoff base ({base:?}) is longer than its cap ({cap:?})")]
+    BaseOverCap { base: Duration, cap: Duration },
 }
 
 /// The states of a video, as the store records them.
@@ -202,13 +212,13 @@ mod tests {
         assert!(matches!(policy.after_failure(2, true, 0.3), AfterFailure::Retry { .. }));
         assert_eq!(policy.after_failure(3, true, 0.3), AfterFailure::DeadLetter);
         assert_eq!(policy.after_failure(1, false, 0.3), AfterFailure::Failed);
-        assert!(
+        assert_eq!(
             RetryPolicy {
                 max_attempts: 0,
                 ..policy
             }
-            .validate()
-            .is_err()
+            .validate(),
+            Err(PolicyError::NoAttempts)
         );
     }
 

@@ -17,7 +17,7 @@ pub mod queue;
 pub mod service;
 pub mod validate;
 
-use huginn_core::lease::RetryPolicy;
+use huginn_core::lease::{PolicyError, RetryPolicy};
 use huginn_proto::v1 as pb;
 use std::future::Future;
 use std::net::SocketAddr;
@@ -120,18 +120,15 @@ impl Config {
                 anyhow::bail!("{flag} {v} must be a non-negative number of seconds");
             }
         }
-        if self.max_attempts == 0 {
-            anyhow::bail!("--max-attempts 0 must be at least 1");
-        }
-        if self.backoff_base_seconds > self.backoff_cap_seconds {
-            anyhow::bail!(
+        // The policy decides what it refuses; this names the flags that set it.
+        self.retry_policy().validate().map_err(|e| match e {
+            PolicyError::NoAttempts => anyhow::anyhow!("--max-attempts {} must be at least 1", self.max_attempts),
+            PolicyError::BaseOverCap { .. } => anyhow::anyhow!(
                 "--backoff-base-seconds {} is longer than --backoff-cap-seconds {}",
                 self.backoff_base_seconds,
                 self.backoff_cap_seconds
-            );
-        }
-        // What the policy itself refuses, should it refuse more than the flags above.
-        self.retry_policy().validate().map_err(|e| anyhow::anyhow!(e))?;
+            ),
+        })?;
         Ok(())
     }
 
