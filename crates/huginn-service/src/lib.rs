@@ -19,6 +19,17 @@ pub fn error_line(error: &(dyn std::error::Error + 'static)) -> String {
     line
 }
 
+/// A gRPC status as a person reads it: what failed underneath, where the channel failed (the
+/// status has a source), else the coordinator's message and code. Why: a status's own Display
+/// is close to its Debug form (`code: '…', message: "…", source: tonic::transport::Error(…)`),
+/// and a transport failure's message alone ("transport error") does not say what failed.
+pub fn status_line(status: &tonic::Status) -> String {
+    match std::error::Error::source(status) {
+        Some(cause) => error_line(cause),
+        None => format!("{} ({:?})", status.message(), status.code()),
+    }
+}
+
 /// Logs to stderr, filtered by `HUGINN_LOG` (tracing's filter syntax), else `default`.
 pub fn init_tracing(default: &str) {
     tracing_subscriber::fmt()
@@ -67,7 +78,7 @@ pub fn shutdown_signal() -> impl std::future::Future<Output = ()> + Send + 'stat
 
 #[cfg(test)]
 mod tests {
-    use super::error_line;
+    use super::{error_line, status_line};
 
     #[derive(Debug, thiserror::Error)]
     #[error("{message}")]
@@ -109,5 +120,14 @@ mod tests {
         // Through anyhow, context and all.
         let wrapped = anyhow::Error::new(chain(&["inner", "inner"])).context("outer");
         assert_eq!(error_line(&*wrapped), "outer: inner");
+    }
+
+    #[test]
+    fn a_status_says_its_cause_else_its_message_and_code() {
+        let refused = tonic::Status::not_found("job 9 does not exist");
+        assert_eq!(status_line(&refused), "job 9 does not exist (NotFound)");
+        // What a channel that failed underneath gives: the cause, not "transport error".
+        let failed = tonic::Status::from_error(Box::new(chain(&["transport error", "tcp connect error", "refused"])));
+        assert_eq!(status_line(&failed), "transport error: tcp connect error: refused");
     }
 }

@@ -52,9 +52,10 @@ fn videos(n: u64) -> String {
     format!("{n} video{}", if n == 1 { "" } else { "s" })
 }
 
-/// A failed RPC, said plainly.
+/// A failed RPC, said plainly: what was being done, then the status as
+/// [`huginn_service::status_line`] says it.
 fn rpc(what: &str, status: tonic::Status) -> anyhow::Error {
-    anyhow::anyhow!("{what}: {} ({:?})", status.message(), status.code())
+    anyhow::anyhow!("{what}: {}", huginn_service::status_line(&status))
 }
 
 #[derive(Debug, Args)]
@@ -329,7 +330,7 @@ pub struct JobsArgs {
     #[command(flatten)]
     pub remote: Remote,
     /// Most jobs to show, newest first.
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u32).range(1..))]
     pub limit: u32,
     #[arg(long)]
     pub json: bool,
@@ -382,7 +383,8 @@ pub struct DeadArgs {
     /// Only this job's videos.
     #[arg(long)]
     pub job: Option<i64>,
-    #[arg(long, default_value_t = 100)]
+    /// Most dead videos to show (the coordinator gives at most 10,000 at once).
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=10_000))]
     pub limit: u32,
     #[arg(long)]
     pub json: bool,
@@ -459,4 +461,30 @@ pub fn retry(args: &RetryArgs) -> anyhow::Result<()> {
         println!("{} queued again", videos(r.requeued));
         anyhow::Ok(())
     })?
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::Cli;
+    use clap::Parser;
+
+    /// A limit of 0 used to print nothing (`jobs`) or the coordinator's default (`dead`),
+    /// and one above what the coordinator gives was refused only after connecting.
+    #[test]
+    fn limits_outside_what_can_be_shown_are_refused_by_their_flag() {
+        for args in [
+            ["huginn", "jobs", "--limit", "0"],
+            ["huginn", "dead", "--limit", "0"],
+            ["huginn", "dead", "--limit", "10001"],
+        ] {
+            let said = Cli::try_parse_from(args).unwrap_err().to_string();
+            assert!(said.contains("--limit"), "{args:?}: {said}");
+        }
+        for args in [
+            ["huginn", "jobs", "--limit", "1"],
+            ["huginn", "dead", "--limit", "10000"],
+        ] {
+            assert!(Cli::try_parse_from(args).is_ok(), "{args:?}");
+        }
+    }
 }

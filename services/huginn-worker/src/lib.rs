@@ -109,16 +109,6 @@ fn at_least_one(text: &str) -> Result<usize, String> {
     }
 }
 
-/// A gRPC status as an operator reads it: what failed underneath, where the channel failed,
-/// else the coordinator's message and code. Why: a status's own Display is close to its Debug
-/// form (`code: '…', message: "…", source: tonic::transport::Error(…)`).
-fn status_line(status: &tonic::Status) -> String {
-    match std::error::Error::source(status) {
-        Some(cause) => huginn_service::error_line(cause),
-        None => format!("{} ({:?})", status.message(), status.code()),
-    }
-}
-
 /// One health check of the coordinator.
 pub async fn coordinator_status(config: &Config) -> anyhow::Result<ServingStatus> {
     let channel = channel(config)?;
@@ -129,7 +119,7 @@ pub async fn coordinator_status(config: &Config) -> anyhow::Result<ServingStatus
     )
     .await
     .map_err(|_| anyhow::anyhow!("no answer within 5 s"))?
-    .map_err(|status| anyhow::anyhow!(status_line(&status)))?
+    .map_err(|status| anyhow::anyhow!(huginn_service::status_line(&status)))?
     .into_inner();
     Ok(ServingStatus::try_from(response.status).unwrap_or(ServingStatus::Unknown))
 }
@@ -278,7 +268,11 @@ async fn slot_loop(shared: Arc<Shared>, slot: usize) {
                     r.into_inner().assignment
                 }
                 Err(e) => {
-                    tracing::warn!(slot, "lease: {} ({:?}); retrying in {backoff:?}", e.message(), e.code());
+                    tracing::warn!(
+                        slot,
+                        "lease: {}; retrying in {backoff:?}",
+                        huginn_service::status_line(&e)
+                    );
                     tokio::time::sleep(backoff).await;
                     backoff = (backoff * 2).min(Duration::from_secs(10));
                     continue;
@@ -299,7 +293,7 @@ async fn slot_loop(shared: Arc<Shared>, slot: usize) {
             .release(pb::ReleaseRequest { lease: Some(lease) })
             .await
         {
-            tracing::warn!(video_id = %a.video_id, "release: {}", e.message());
+            tracing::warn!(video_id = %a.video_id, "release: {}", huginn_service::status_line(&e));
         }
     }
 }
@@ -366,7 +360,7 @@ async fn process(
                 next: (!shared.draining.load(Ordering::SeqCst)).then(|| next_lease(shared)),
             };
             match work.complete(request).await {
-                Err(e) => tracing::warn!(video_id = %a.video_id, "complete: {}", e.message()),
+                Err(e) => tracing::warn!(video_id = %a.video_id, "complete: {}", huginn_service::status_line(&e)),
                 Ok(r) => {
                     tracing::info!(video_id = %a.video_id, seconds = started.elapsed().as_secs_f64(), "done");
                     return (miner, r.into_inner().next);
@@ -382,12 +376,12 @@ async fn process(
                 error,
             };
             if let Err(e) = work.fail(request).await {
-                tracing::warn!(video_id = %a.video_id, "fail: {}", e.message());
+                tracing::warn!(video_id = %a.video_id, "fail: {}", huginn_service::status_line(&e));
             }
         }
         Ending::Released => {
             if let Err(e) = work.release(pb::ReleaseRequest { lease: Some(lease) }).await {
-                tracing::warn!(video_id = %a.video_id, "release: {}", e.message());
+                tracing::warn!(video_id = %a.video_id, "release: {}", huginn_service::status_line(&e));
             } else {
                 tracing::info!(video_id = %a.video_id, "released unfinished");
             }
@@ -608,7 +602,7 @@ async fn renew_loop(
                 }
             },
             // The coordinator may be restarting; the lease lives until its deadline.
-            Err(e) => tracing::warn!(video_id = %lease.video_id, "renew: {}", e.message()),
+            Err(e) => tracing::warn!(video_id = %lease.video_id, "renew: {}", huginn_service::status_line(&e)),
         }
     }
 }
