@@ -690,7 +690,7 @@ impl Cluster {
     /// Queues dead and failed videos again with no attempts used (their last error stays
     /// until they next fail or succeed). Videos of cancelled jobs stay dead. Returns what
     /// Redis must now hold. A video or job named that the store does not hold is an error
-    /// ([`StoreError::UnknownVideo`], [`StoreError::UnknownJob`]) and nothing is queued: a
+    /// ([`StoreError::UnknownVideo`] or [`StoreError::UnknownVideos`], [`StoreError::UnknownJob`]) and nothing is queued: a
     /// mistyped id should not read as "nothing to retry".
     pub async fn retry(&self, selection: &RetrySelection) -> Result<Vec<QueueEntry>, StoreError> {
         let (ids, job_id, all): (Vec<String>, i64, bool) = match selection {
@@ -704,13 +704,11 @@ impl Cluster {
                 .fetch_all(&self.pool)
                 .await?;
             let known: std::collections::HashSet<String> = known.into_iter().map(|(id,)| id).collect();
-            let unknown: Vec<&str> = ids
-                .iter()
-                .filter(|id| !known.contains(*id))
-                .map(String::as_str)
-                .collect();
-            if !unknown.is_empty() {
-                return Err(StoreError::UnknownVideo(unknown.join(", ")));
+            let mut unknown: Vec<String> = ids.iter().filter(|id| !known.contains(*id)).cloned().collect();
+            match unknown.len() {
+                0 => {}
+                1 => return Err(StoreError::UnknownVideo(unknown.remove(0))),
+                _ => return Err(StoreError::UnknownVideos(unknown)),
             }
         }
         if job_id > 0 {

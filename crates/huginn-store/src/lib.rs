@@ -44,6 +44,9 @@ pub enum StoreError {
     StaleEpoch { video_id: String, epoch: i64, current: i64 },
     #[error("video {0} is not known to the store")]
     UnknownVideo(String),
+    /// Two or more ids named together (a retry), none of which the store holds.
+    #[error("videos {} are not known to the store", .0.join(", "))]
+    UnknownVideos(Vec<String>),
     #[error("video {video_id}: {row} is refused: {problem}")]
     InvalidRow {
         video_id: String,
@@ -57,6 +60,8 @@ pub enum StoreError {
     NoDatabase { url: String },
     #[error("not a Huginn database (it has no pairs table; mine into it or run huginn migrate first)")]
     NoSchema { url: String },
+    #[error("the folder {} does not exist (a SQLite file is created, its folder is not)", folder.display())]
+    NoFolder { folder: std::path::PathBuf },
     // The wrapped errors are in the message, not also the error's source: sqlx's own messages
     // already repeat their source, and a reporter that prints the chain (`{:#}`) would say
     // the same sentence three times.
@@ -428,8 +433,20 @@ impl Store {
         } else if url.starts_with("sqlite:") {
             use std::str::FromStr;
             let options = sqlx::sqlite::SqliteConnectOptions::from_str(url)?;
-            if !create && !url.contains(":memory:") && !options.get_filename().exists() {
-                return Err(StoreError::NoDatabase { url: url.to_owned() });
+            if !url.contains(":memory:") {
+                let file = options.get_filename();
+                if !create && !file.exists() {
+                    return Err(StoreError::NoDatabase { url: url.to_owned() });
+                }
+                // SQLite's own error for this is "unable to open database file".
+                match file.parent() {
+                    Some(folder) if !folder.as_os_str().is_empty() && !folder.is_dir() => {
+                        return Err(StoreError::NoFolder {
+                            folder: folder.to_owned(),
+                        });
+                    }
+                    _ => {}
+                }
             }
             let options = options
                 .create_if_missing(create)

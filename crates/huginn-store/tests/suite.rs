@@ -913,6 +913,26 @@ async fn a_reader_never_creates_a_sqlite_file() {
     assert!(!path.exists(), "{} was created", path.display());
 }
 
+/// A writer creates a SQLite file but not its folder, and says which folder is missing
+/// (SQLite's own error is "unable to open database file").
+#[tokio::test]
+async fn a_sqlite_file_in_a_missing_folder_names_the_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let folder = dir.path().join("not-made");
+    let url = format!("sqlite:{}", folder.join("huginn.db").display());
+    match Store::connect(&url).await {
+        Err(e @ StoreError::NoFolder { .. }) => {
+            assert!(
+                e.to_string().contains(&format!("{} does not exist", folder.display())),
+                "{e}"
+            )
+        }
+        Err(other) => panic!("{url}: expected NoFolder, got {other}"),
+        Ok(_) => panic!("{url}: opened"),
+    }
+    assert!(!folder.exists());
+}
+
 /// A database error is told once: the store's message carries sqlx's, which already carries
 /// its own cause, so none of them is also a source that a chain printer would repeat.
 #[tokio::test]

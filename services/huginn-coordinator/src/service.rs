@@ -54,7 +54,7 @@ pub(crate) fn unavailable(what: &str, e: impl std::fmt::Display) -> Status {
 fn store_status(e: huginn_store::StoreError) -> Status {
     use huginn_store::StoreError as E;
     match e {
-        E::UnknownJob(_) | E::UnknownVideo(_) => Status::not_found(e.to_string()),
+        E::UnknownJob(_) | E::UnknownVideo(_) | E::UnknownVideos(_) => Status::not_found(e.to_string()),
         E::JobCancelled(_) => Status::failed_precondition(e.to_string()),
         E::InvalidRow { .. } => Status::invalid_argument(e.to_string()),
         E::SourceConflict { .. } => Status::already_exists(e.to_string()),

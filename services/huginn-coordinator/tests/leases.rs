@@ -544,6 +544,13 @@ async fn a_video_dead_letters_after_its_attempts_crash_reclaims_included() {
         ),
         (
             pb::RetryRequest {
+                video_ids: vec!["posion".into(), "poison".into(), "piosn".into()],
+                ..Default::default()
+            },
+            "videos posion, piosn are not known to the store",
+        ),
+        (
+            pb::RetryRequest {
                 job_id: 999,
                 ..Default::default()
             },
