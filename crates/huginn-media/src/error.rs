@@ -64,6 +64,9 @@ pub enum MediaError {
     #[error("{path}: cannot decode image: {detail}")]
     BadImage { path: PathBuf, detail: String },
 
+    #[error("{path}: cannot write image: {detail}")]
+    ImageWrite { path: PathBuf, detail: String },
+
     #[error("{path}: cannot encode video: {detail}")]
     Encode { path: PathBuf, detail: String },
 }
@@ -107,6 +110,7 @@ impl MediaError {
             MediaError::TimeOutOfRange { .. } => "time_out_of_range",
             MediaError::InvalidRate(_) => "invalid_rate",
             MediaError::BadImage { .. } => "bad_image",
+            MediaError::ImageWrite { .. } => "image_write",
             MediaError::Encode { .. } => "encode",
         }
     }

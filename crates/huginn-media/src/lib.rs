@@ -35,13 +35,18 @@ pub fn load_image(path: impl AsRef<Path>) -> Result<RgbImage, MediaError> {
     Ok(image.to_rgb8())
 }
 
-/// Writes an RGB image; the format follows the extension (`.png`, `.jpg`).
+/// Writes an RGB image; the format follows the extension (`.png`, `.jpg`), and any other
+/// name is refused before anything is written.
 pub fn save_image(image: &RgbImage, path: impl AsRef<Path>) -> Result<(), MediaError> {
     let path = path.as_ref();
-    image.save(path).map_err(|e| MediaError::BadImage {
+    let failed = |detail: String| MediaError::ImageWrite {
         path: path.to_owned(),
-        detail: format!("cannot write: {e}"),
-    })
+        detail,
+    };
+    if !is_image_path(path) {
+        return Err(failed("the name must end in .png or .jpg".into()));
+    }
+    image.save(path).map_err(|e| failed(e.to_string()))
 }
 
 /// Whether a path looks like a still image rather than a video, by extension.

@@ -61,8 +61,10 @@ pub(crate) fn init_ffmpeg() {
         // Initialisation only registers codecs; it cannot fail in a meaningful way.
         let _ = ffmpeg::init();
         // FFmpeg's own logging goes to stderr and would interleave with ours; errors reach
-        // the caller as typed values instead.
-        ffmpeg::util::log::set_level(ffmpeg::util::log::Level::Fatal);
+        // the caller as typed values instead. Quiet rather than Fatal: some decoders log
+        // ordinary bad input at the fatal level (FFmpeg 5.1's MJPEG decoder says "No JPEG data
+        // found in image" there, for a file named .jpg that is not one).
+        ffmpeg::util::log::set_level(ffmpeg::util::log::Level::Quiet);
     });
 }
 

@@ -253,6 +253,10 @@ fn views(args: &ViewsArgs) -> anyhow::Result<()> {
         height: args.size,
     };
     spec.validate().context("invalid view")?;
+    // Before the input is decoded, which for a video can take a while.
+    if !is_image_path(&args.out) {
+        bail!("--out {}: the name must end in .png or .jpg", args.out.display());
+    }
     let pano = if is_image_path(&args.input) {
         if args.at.is_some() {
             bail!("{}: --at applies to videos, this is an image", args.input.display());

@@ -64,8 +64,20 @@ fn views_refuses_bad_requests_with_the_reason() {
     let dir = tempfile::tempdir().unwrap();
     let png = dir.path().join("x.png");
     let png = png.to_str().unwrap();
-    let cases: [(&[&str], &str); 4] = [
+    let gif = dir.path().join("x.gif");
+    let gif = gif.to_str().unwrap();
+    let unwritable = dir.path().join("no-such-folder").join("x.png");
+    let unwritable = unwritable.to_str().unwrap();
+    let cases: [(&[&str], &str); 6] = [
         (&["views", "/nonexistent/pano.mp4", "--out", png], "no such file"),
+        (
+            &["views", &media("street_pano_a.jpg"), "--out", gif],
+            "x.gif: the name must end in .png or .jpg",
+        ),
+        (
+            &["views", &media("street_pano_a.jpg"), "--out", unwritable],
+            "x.png: cannot write image: No such file or directory",
+        ),
         (
             &["views", &media("street_pano_a.jpg"), "--fov", "200", "--out", png],
             "field of view",
@@ -95,6 +107,19 @@ fn probe_reports_the_tunnel_video_as_stretched_equirect() {
     assert_eq!(info["panorama"]["two_to_one"], false);
     let out = huginn(&["probe", &media("lhc_tunnel_pano.webm")]);
     assert!(text(&out).contains("NOT 2:1"), "{}", text(&out));
+}
+
+#[test]
+fn probe_of_a_file_that_is_not_what_its_name_says_prints_one_line() {
+    // FFmpeg's MJPEG decoder logs this at its fatal level; only Huginn's own line may show.
+    let dir = tempfile::tempdir().unwrap();
+    let fake = dir.path().join("photo.jpg");
+    std::fs::write(&fake, "not a picture\n").unwrap();
+    let out = huginn(&["probe", fake.to_str().unwrap()]);
+    assert!(!out.status.success(), "{}", text(&out));
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(said.lines().count(), 1, "{said}");
+    assert!(said.starts_with("huginn: ") && said.contains("photo.jpg"), "{said}");
 }
 
 #[test]
