@@ -357,20 +357,15 @@ pub enum ConfigError {
 impl MineConfig {
     /// Reads a TOML file (any field may be left out; unknown fields are an error).
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Read {
-            path: path.display().to_string(),
-            error,
-        })?;
+        let shown = || path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Read { path: shown(), error })?;
         let config: MineConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
-            path: path.display().to_string(),
+            path: shown(),
             detail: e.to_string(),
         })?;
         // Named by the file, as a parse error is: the value to fix is in it.
         config.validate().map_err(|e| match e {
-            ConfigError::Invalid(detail) => ConfigError::Parse {
-                path: path.display().to_string(),
-                detail,
-            },
+            ConfigError::Invalid(detail) => ConfigError::Parse { path: shown(), detail },
             other => other,
         })?;
         Ok(config)

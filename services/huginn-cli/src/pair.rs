@@ -145,7 +145,7 @@ fn views(args: &PairArgs) -> anyhow::Result<[(View, serde_json::Value); 2]> {
 
 pub fn pair(args: &PairArgs) -> anyhow::Result<()> {
     if !(args.camera_height > 0.0 && args.camera_height < 10.0) {
-        bail!("--camera-height {} m: must be between 0 and 10", args.camera_height);
+        bail!("--camera-height {} m: must be above 0 and below 10", args.camera_height);
     }
     let device: Device = args.device.parse()?;
     let [(a, a_json), (b, b_json)] = views(args)?;
