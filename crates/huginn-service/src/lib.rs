@@ -30,6 +30,22 @@ pub fn status_line(status: &tonic::Status) -> String {
     }
 }
 
+/// The longest time a flag may give, in seconds (about 31 years): long enough for any setting,
+/// short enough that a deadline of now plus it cannot overflow a clock.
+pub const MAX_FLAG_SECONDS: f64 = 1e9;
+
+/// A flag's number of seconds as a `Duration`, or `None` where it is negative, not a number,
+/// or above [`MAX_FLAG_SECONDS`]. Why: `Duration::from_secs_f64` panics on the first two, and
+/// `Instant::now() + d` on a long enough `d`, so a typo in a flag would panic wherever the
+/// time is first used (for a worker's drain time, at SIGTERM).
+pub fn flag_seconds(seconds: f64) -> Option<std::time::Duration> {
+    if (0.0..=MAX_FLAG_SECONDS).contains(&seconds) {
+        std::time::Duration::try_from_secs_f64(seconds).ok()
+    } else {
+        None
+    }
+}
+
 /// Logs to stderr, filtered by `HUGINN_LOG` (tracing's filter syntax), else `default`.
 pub fn init_tracing(default: &str) {
     tracing_subscriber::fmt()
@@ -78,7 +94,7 @@ pub fn shutdown_signal() -> impl std::future::Future<Output = ()> + Send + 'stat
 
 #[cfg(test)]
 mod tests {
-    use super::{error_line, status_line};
+    use super::{MAX_FLAG_SECONDS, error_line, flag_seconds, status_line};
 
     #[derive(Debug, thiserror::Error)]
     #[error("{message}")]
@@ -129,5 +145,17 @@ mod tests {
         // What a channel that failed underneath gives: the cause, not "transport error".
         let failed = tonic::Status::from_error(Box::new(chain(&["transport error", "tcp connect error", "refused"])));
         assert_eq!(status_line(&failed), "transport error: tcp connect error: refused");
+    }
+
+    #[test]
+    fn flag_seconds_takes_what_a_clock_can_add() {
+        assert_eq!(flag_seconds(0.0), Some(std::time::Duration::ZERO));
+        assert_eq!(flag_seconds(1.5), Some(std::time::Duration::from_millis(1500)));
+        assert!(flag_seconds(MAX_FLAG_SECONDS).is_some());
+        for bad in [-1.0, -0.0001, f64::NAN, f64::INFINITY, 1e300, MAX_FLAG_SECONDS * 2.0] {
+            assert_eq!(flag_seconds(bad), None, "{bad}");
+        }
+        // The longest is one a deadline can be made of.
+        let _ = std::time::Instant::now() + flag_seconds(MAX_FLAG_SECONDS).unwrap();
     }
 }

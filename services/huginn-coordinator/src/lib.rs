@@ -81,6 +81,10 @@ pub struct Config {
     pub max_message_mib: usize,
 }
 
+/// The shortest loops [`Config::validate`] accepts.
+const MIN_REAP_INTERVAL_MS: u64 = 10;
+const MIN_RECONCILE_INTERVAL_S: f64 = 1.0;
+
 impl Config {
     /// Settings for tests and benchmarks: everything on 127.0.0.1, an ephemeral port.
     pub fn local(database_url: &str, redis_url: &str, redis_prefix: &str) -> Self {
@@ -108,17 +112,38 @@ impl Config {
                 anyhow::bail!("the {name} token is {} characters long; use at least 16", t.len());
             }
         }
-        if !(self.lease_seconds.is_finite() && self.lease_seconds >= 0.05) {
-            anyhow::bail!("--lease-seconds {} must be at least 0.05", self.lease_seconds);
-        }
+        // Checked before any is made a Duration: a NaN or a huge one would panic there.
+        let most = huginn_service::MAX_FLAG_SECONDS;
         for (flag, v) in [
+            ("--lease-seconds", self.lease_seconds),
             ("--backoff-base-seconds", self.backoff_base_seconds),
             ("--backoff-cap-seconds", self.backoff_cap_seconds),
             ("--reconcile-interval-s", self.reconcile_interval_s),
         ] {
-            if !(v.is_finite() && v >= 0.0) {
-                anyhow::bail!("{flag} {v} must be a non-negative number of seconds");
+            if huginn_service::flag_seconds(v).is_none() {
+                anyhow::bail!("{flag} {v} must be a number of seconds from 0 to {most:.0}");
             }
+        }
+        if self.lease_seconds < 0.05 {
+            anyhow::bail!("--lease-seconds {} must be at least 0.05", self.lease_seconds);
+        }
+        // Shorter loops would spin: the reaper and the reconciler each run a Redis script
+        // (and the reconciler a Postgres page) per round.
+        if self.reap_interval_ms < MIN_REAP_INTERVAL_MS {
+            anyhow::bail!(
+                "--reap-interval-ms {} must be at least {MIN_REAP_INTERVAL_MS}",
+                self.reap_interval_ms
+            );
+        }
+        if self.reconcile_interval_s < MIN_RECONCILE_INTERVAL_S {
+            anyhow::bail!(
+                "--reconcile-interval-s {} must be at least {MIN_RECONCILE_INTERVAL_S}",
+                self.reconcile_interval_s
+            );
+        }
+        // A gRPC message's length prefix is 32 bits: 4 GiB at most.
+        if !(1..=4096).contains(&self.max_message_mib) {
+            anyhow::bail!("--max-message-mib {} must be 1 to 4096", self.max_message_mib);
         }
         // The policy decides what it refuses; this names the flags that set it.
         self.retry_policy().validate().map_err(|e| match e {
@@ -135,8 +160,9 @@ impl Config {
     pub fn retry_policy(&self) -> RetryPolicy {
         RetryPolicy {
             max_attempts: self.max_attempts,
-            backoff_base: Duration::from_secs_f64(self.backoff_base_seconds.max(0.0)),
-            backoff_cap: Duration::from_secs_f64(self.backoff_cap_seconds.max(0.0)),
+            // Zero for a setting `validate` refuses, rather than a panic before it can.
+            backoff_base: huginn_service::flag_seconds(self.backoff_base_seconds).unwrap_or_default(),
+            backoff_cap: huginn_service::flag_seconds(self.backoff_cap_seconds).unwrap_or_default(),
         }
     }
 }
@@ -361,13 +387,13 @@ fn spawn_loops(coordinator: &service::Coordinator, config: &Config) -> Vec<tokio
         };
     vec![
         every(
-            Duration::from_millis(config.reap_interval_ms.max(10)),
+            Duration::from_millis(config.reap_interval_ms),
             "reaper",
             coordinator.clone(),
             |c| Box::pin(async move { c.reap_once().await.map(drop) }),
         ),
         every(
-            Duration::from_secs_f64(config.reconcile_interval_s.max(1.0)),
+            Duration::from_secs_f64(config.reconcile_interval_s),
             "reconcile",
             coordinator.clone(),
             |c| Box::pin(async move { c.reconcile_once().await.map(drop) }),
@@ -432,5 +458,37 @@ mod tests {
             said(&|c| c.lease_seconds = 0.0),
             "--lease-seconds 0 must be at least 0.05"
         );
+    }
+
+    /// These were taken silently as 10 ms, 1 s and a limit that refuses every request.
+    #[test]
+    fn a_loop_or_message_limit_of_zero_is_named_by_its_flag() {
+        let said = |change: &dyn Fn(&mut Config)| {
+            let mut c = Config::local("postgres://x", "redis://x", "p");
+            change(&mut c);
+            c.validate().err().map(|e| e.to_string())
+        };
+        assert_eq!(
+            said(&|c| c.reap_interval_ms = 0).as_deref(),
+            Some("--reap-interval-ms 0 must be at least 10")
+        );
+        assert_eq!(
+            said(&|c| c.reconcile_interval_s = 0.5).as_deref(),
+            Some("--reconcile-interval-s 0.5 must be at least 1")
+        );
+        assert_eq!(
+            said(&|c| c.max_message_mib = 0).as_deref(),
+            Some("--max-message-mib 0 must be 1 to 4096")
+        );
+        assert_eq!(
+            said(&|c| c.backoff_cap_seconds = 2e9).as_deref(),
+            Some("--backoff-cap-seconds 2000000000 must be a number of seconds from 0 to 1000000000")
+        );
+        assert_eq!(
+            said(&|c| c.lease_seconds = f64::NAN).as_deref(),
+            Some("--lease-seconds NaN must be a number of seconds from 0 to 1000000000")
+        );
+        assert_eq!(said(&|c| c.reap_interval_ms = 10), None);
+        assert_eq!(said(&|c| c.reconcile_interval_s = 1.0), None);
     }
 }

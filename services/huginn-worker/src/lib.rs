@@ -56,10 +56,10 @@ pub struct Config {
     #[arg(long, env = "HUGINN_SCRATCH")]
     pub scratch: Option<PathBuf>,
     /// Largest download accepted, in MiB.
-    #[arg(long, env = "HUGINN_MAX_DOWNLOAD_MIB", default_value_t = 16384)]
+    #[arg(long, env = "HUGINN_MAX_DOWNLOAD_MIB", default_value_t = 16384, value_parser = clap::value_parser!(u64).range(1..))]
     pub max_download_mib: u64,
     /// Longest a download may take, in seconds.
-    #[arg(long, env = "HUGINN_FETCH_TIMEOUT_SECONDS", default_value_t = 1800)]
+    #[arg(long, env = "HUGINN_FETCH_TIMEOUT_SECONDS", default_value_t = 1800, value_parser = clap::value_parser!(u64).range(1..))]
     pub fetch_timeout_seconds: u64,
     /// The yt-dlp program for youtube: sources.
     #[arg(long, env = "HUGINN_YT_DLP", default_value = "yt-dlp")]
@@ -71,17 +71,17 @@ pub struct Config {
     #[arg(long, env = "HUGINN_METRICS_LISTEN")]
     pub metrics_listen: Option<SocketAddr>,
     /// On SIGTERM, how long in-flight videos get to finish before their leases are released.
-    #[arg(long, env = "HUGINN_DRAIN_SECONDS", default_value_t = 30.0)]
+    #[arg(long, env = "HUGINN_DRAIN_SECONDS", default_value_t = 30.0, value_parser = seconds)]
     pub drain_seconds: f64,
     /// Give up if the coordinator is not serving within this many seconds.
-    #[arg(long, default_value_t = 60.0)]
+    #[arg(long, default_value_t = 60.0, value_parser = seconds)]
     pub connect_timeout: f64,
     /// Exit as soon as the coordinator is found serving (a readiness check).
     #[arg(long)]
     pub check: bool,
     /// Fault injection for tests: before each commit, stop renewing and stall this long,
     /// as a worker stuck at the worst moment would (a GC pause, a partition).
-    #[arg(long, hide = true, env = "HUGINN_FAULT_STALL_BEFORE_COMMIT_S", default_value_t = 0.0)]
+    #[arg(long, hide = true, env = "HUGINN_FAULT_STALL_BEFORE_COMMIT_S", default_value_t = 0.0, value_parser = seconds)]
     pub fault_stall_before_commit_s: f64,
 }
 
@@ -106,6 +106,20 @@ fn at_least_one(text: &str) -> Result<usize, String> {
         Ok(0) => Err("must be at least 1".to_owned()),
         Ok(n) => Ok(n),
         Err(e) => Err(e.to_string()),
+    }
+}
+
+/// A length of time in seconds, as [`huginn_service::flag_seconds`] takes it. Why: a negative,
+/// NaN or infinite one would panic where it is turned into a `Duration`, which for
+/// `--drain-seconds` is at SIGTERM, in the middle of a drain.
+fn seconds(text: &str) -> Result<f64, String> {
+    let v: f64 = text.parse().map_err(|e| format!("{e}"))?;
+    match huginn_service::flag_seconds(v) {
+        Some(_) => Ok(v),
+        None => Err(format!(
+            "must be a number of seconds from 0 to {:.0}",
+            huginn_service::MAX_FLAG_SECONDS
+        )),
     }
 }
 
@@ -223,7 +237,7 @@ pub async fn run(config: Config, shutdown: impl Future<Output = ()>) -> anyhow::
         scratch,
         draining: AtomicBool::new(false),
         abandon: AtomicBool::new(false),
-        stall_before_commit: Duration::from_secs_f64(config.fault_stall_before_commit_s.max(0.0)),
+        stall_before_commit: Duration::from_secs_f64(config.fault_stall_before_commit_s),
     });
     tracing::info!(worker = %worker_id, concurrency = config.concurrency, "leasing");
     let mut slots = tokio::task::JoinSet::new();
@@ -242,7 +256,7 @@ pub async fn run(config: Config, shutdown: impl Future<Output = ()>) -> anyhow::
         .set_service_status("", tonic_health::ServingStatus::NotServing)
         .await;
     shared.draining.store(true, Ordering::SeqCst);
-    let grace = Duration::from_secs_f64(config.drain_seconds.max(0.0));
+    let grace = Duration::from_secs_f64(config.drain_seconds);
     let finished = tokio::time::timeout(grace, async { while slots.join_next().await.is_some() {} }).await;
     if finished.is_err() {
         tracing::warn!("grace period over: stopping in-flight videos and releasing their leases");
@@ -622,5 +636,28 @@ mod tests {
         );
         let config = Config::try_parse_from(["huginn-worker", "--concurrency", "3"]).unwrap();
         assert_eq!(config.concurrency, 3);
+    }
+
+    /// These used to panic (`--connect-timeout -1` at start-up, `--drain-seconds inf` at
+    /// SIGTERM) or to refuse every video (a download limit or fetch timeout of 0).
+    #[test]
+    fn times_and_limits_a_worker_cannot_use_are_refused_by_their_flag() {
+        for (flag, value) in [
+            ("--connect-timeout", "-1"),
+            ("--connect-timeout", "NaN"),
+            ("--drain-seconds", "inf"),
+            ("--drain-seconds", "1e300"),
+            ("--max-download-mib", "0"),
+            ("--fetch-timeout-seconds", "0"),
+        ] {
+            let arg = format!("{flag}={value}");
+            let said = Config::try_parse_from(["huginn-worker", arg.as_str()])
+                .unwrap_err()
+                .to_string();
+            assert!(said.contains(flag), "{arg}: {said}");
+        }
+        let config =
+            Config::try_parse_from(["huginn-worker", "--drain-seconds", "0", "--connect-timeout", "0.5"]).unwrap();
+        assert_eq!((config.drain_seconds, config.connect_timeout), (0.0, 0.5));
     }
 }
