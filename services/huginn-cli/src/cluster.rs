@@ -52,6 +52,16 @@ fn videos(n: u64) -> String {
     format!("{n} video{}", if n == 1 { "" } else { "s" })
 }
 
+/// `--priority`, checked before connecting, by the range the coordinator takes.
+fn priority(text: &str) -> Result<i32, String> {
+    use huginn_core::lease::{MAX_PRIORITY, MIN_PRIORITY};
+    match text.parse::<i32>() {
+        Ok(p) if (MIN_PRIORITY..=MAX_PRIORITY).contains(&p) => Ok(p),
+        Ok(_) => Err(format!("must be {MIN_PRIORITY} (last) to {MAX_PRIORITY} (first)")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
 /// A failed RPC, said plainly: what was being done, then the status as
 /// [`huginn_service::status_line`] says it.
 fn rpc(what: &str, status: tonic::Status) -> anyhow::Error {
@@ -70,7 +80,7 @@ pub struct SubmitArgs {
     #[arg(long)]
     pub key: Option<String>,
     /// -100 (last) to 100 (first).
-    #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = 0, allow_hyphen_values = true, value_parser = priority)]
     pub priority: i32,
     #[command(flatten)]
     pub parameters: ParameterArgs,
@@ -468,10 +478,11 @@ mod tests {
     use crate::Cli;
     use clap::Parser;
 
-    /// A limit of 0 used to print nothing (`jobs`) or the coordinator's default (`dead`),
-    /// and one above what the coordinator gives was refused only after connecting.
+    /// A limit of 0 used to print nothing (`jobs`) or the coordinator's default (`dead`);
+    /// a limit above what the coordinator gives, or a priority outside its range, was
+    /// refused only after connecting.
     #[test]
-    fn limits_outside_what_can_be_shown_are_refused_by_their_flag() {
+    fn limits_and_priorities_the_coordinator_cannot_take_are_refused_by_their_flag() {
         for args in [
             ["huginn", "jobs", "--limit", "0"],
             ["huginn", "dead", "--limit", "0"],
@@ -480,6 +491,14 @@ mod tests {
             let said = Cli::try_parse_from(args).unwrap_err().to_string();
             assert!(said.contains("--limit"), "{args:?}: {said}");
         }
+        let said = Cli::try_parse_from(["huginn", "submit", "v.mp4", "--priority", "101"])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            said.contains("--priority") && said.contains("-100 (last) to 100 (first)"),
+            "{said}"
+        );
+        assert!(Cli::try_parse_from(["huginn", "submit", "v.mp4", "--priority", "-100"]).is_ok());
         for args in [
             ["huginn", "jobs", "--limit", "1"],
             ["huginn", "dead", "--limit", "10000"],
