@@ -161,9 +161,17 @@ fn errors_name_what_is_wrong_and_store_nothing() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("no-such-thing.mp4: not a file"));
     let out = huginn(&url, &["submit", "abcdefghijk", "--priority", "500"]);
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!out.status.success() && err.contains("priority 500"), "{err}");
+    // Refused before connecting, by the range the coordinator takes (which checks it too).
+    assert!(
+        !out.status.success() && err.contains("'500' for '--priority") && err.contains("-100 (last) to 100 (first)"),
+        "{err}"
+    );
     let out = huginn(&url, &["submit", "abcdefghijk", "--rate", "-1"]);
-    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(
+        !out.status.success() && err.contains("--rate -1: rate_fps -1 must be"),
+        "{err}"
+    );
     let out = huginn(&url, &["status", "42"]);
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
     assert!(!out.status.success() && err.contains("job 42 does not exist"), "{err}");
