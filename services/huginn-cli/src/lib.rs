@@ -101,7 +101,7 @@ pub struct SynthArgs {
     /// Output folder: video.mp4 and truth.json are written there.
     #[arg(long)]
     pub out: PathBuf,
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
     pub seconds: f64,
     #[arg(long, default_value_t = 10)]
     pub fps: u32,
@@ -117,7 +117,7 @@ pub struct SynthArgs {
     #[arg(long)]
     pub moving_object: bool,
     /// Camera height above the floor in metres.
-    #[arg(long, default_value_t = 1.6)]
+    #[arg(long, default_value_t = 1.6, allow_negative_numbers = true)]
     pub camera_height: f64,
 }
 
@@ -148,7 +148,7 @@ pub struct ViewsArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// For a video: the time of the frame, in seconds (the nearest frame is used).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub at: Option<f64>,
 }
 
@@ -169,10 +169,10 @@ pub struct DemoArgs {
     pub scene: SceneKind,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    #[arg(long, default_value_t = 6.0)]
+    #[arg(long, default_value_t = 6.0, allow_negative_numbers = true)]
     pub seconds: f64,
     /// Frames sampled per second of video.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     pub rate: f64,
     /// Where to store the results (default: OUT/huginn.db, SQLite).
     #[arg(long)]
@@ -421,4 +421,53 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         args.out.join("huginn.db").display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Cli, Command};
+    use clap::Parser;
+
+    /// A value with a leading minus is the flag's value, so that our own check says what is
+    /// wrong with it (or takes it, for an angle). clap used to read `--yaw -90,0` as the short
+    /// flags -9 and -0, and `--at -1` as an unknown argument.
+    #[test]
+    fn a_negative_value_reaches_its_flag() {
+        let parsed = |args: &[&str]| Cli::try_parse_from(args).unwrap_or_else(|e| panic!("{args:?}: {e}"));
+        match parsed(&[
+            "huginn", "pair", "a.jpg", "b.jpg", "--yaw", "-90,0", "--pitch", "-10,-5",
+        ])
+        .command
+        {
+            Command::Pair(p) => assert_eq!((p.yaw, p.pitch), (Some(vec![-90.0, 0.0]), Some(vec![-10.0, -5.0]))),
+            other => panic!("{other:?}"),
+        }
+        match parsed(&["huginn", "pair", "v.mp4", "--at", "-1,2", "--yaw", "0,0"]).command {
+            Command::Pair(p) => assert_eq!(p.at, Some(vec![-1.0, 2.0])),
+            other => panic!("{other:?}"),
+        }
+        match parsed(&["huginn", "views", "v.mp4", "--at", "-1", "--out", "o.png"]).command {
+            Command::Views(v) => assert_eq!(v.at, Some(-1.0)),
+            other => panic!("{other:?}"),
+        }
+        match parsed(&["huginn", "mine", "v.mp4", "--rate", "-1"]).command {
+            Command::Mine(m) => assert_eq!(m.parameters.rate, Some(-1.0)),
+            other => panic!("{other:?}"),
+        }
+        match parsed(&[
+            "huginn",
+            "synth",
+            "--out",
+            "s",
+            "--camera-height",
+            "-1",
+            "--seconds",
+            "-2",
+        ])
+        .command
+        {
+            Command::Synth(s) => assert_eq!((s.camera_height, s.seconds), (-1.0, -2.0)),
+            other => panic!("{other:?}"),
+        }
+    }
 }

@@ -37,7 +37,7 @@ pub struct ParameterArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Overrides: frames per second sampled.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub rate: Option<f64>,
     /// Overrides: the window L in sampled frames.
     #[arg(long)]

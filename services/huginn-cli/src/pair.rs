@@ -21,13 +21,15 @@ pub struct PairArgs {
     #[arg(long)]
     pub fov: Option<f64>,
     /// Video only: the two frame times in seconds.
-    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    // Hyphen values, not only negative numbers: "-90,0" is no number, and clap would read it
+    // as the short flags -9, -0 and so on.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub at: Option<Vec<f64>>,
     /// Headings of the two views to cut, degrees (+ turns right).
-    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub yaw: Option<Vec<f64>>,
     /// Pitch of the two views, degrees (+ looks up); default level.
-    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub pitch: Option<Vec<f64>>,
     /// Side of the cut views in pixels.
     #[arg(long, default_value_t = 512)]
