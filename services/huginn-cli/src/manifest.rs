@@ -45,10 +45,20 @@ pub fn gather(sources: &[String]) -> anyhow::Result<Gathered> {
             for (line, row) in rows.into_iter().enumerate() {
                 match from_row(row) {
                     Ok(video) => out.videos.push(video),
-                    Err(Dropped(reason)) if reason.is_empty() => {
-                        bail!("manifest {}: row {} has no id", path.display(), line + 1)
-                    }
-                    Err(Dropped(reason)) => out.drop_row(reason),
+                    // The row's columns are said: a manifest with other column names (or a
+                    // CSV file read with the wrong header) is told apart from one empty cell.
+                    Err(Refused::NoId { columns }) => bail!(
+                        "manifest {}: row {} has no id (its columns: {}); every row needs an id, \
+                         with source_uri or url where it is not a YouTube id",
+                        path.display(),
+                        line + 1,
+                        if columns.is_empty() {
+                            "none".to_owned()
+                        } else {
+                            columns.join(", ")
+                        }
+                    ),
+                    Err(Refused::Dropped(reason)) => out.drop_row(reason),
                 }
             }
         } else {
@@ -130,10 +140,17 @@ pub fn is_youtube_id(s: &str) -> bool {
     s.len() == 11 && s.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
 }
 
-struct Dropped(String);
+/// Why a manifest row gives no video.
+enum Refused {
+    /// The whole manifest is refused: a row must say which video it is.
+    NoId { columns: Vec<String> },
+    /// The row is counted as dropped, for this reason, and the rest go on.
+    Dropped(String),
+}
+use Refused::Dropped;
 
 /// The 360-1M metadata columns a video keeps as its own fields; the rest go to metadata.
-fn from_row(mut row: serde_json::Map<String, serde_json::Value>) -> Result<VideoSpec, Dropped> {
+fn from_row(mut row: serde_json::Map<String, serde_json::Value>) -> Result<VideoSpec, Refused> {
     use serde_json::Value;
     let text = |v: &Value| match v {
         Value::String(s) if !s.is_empty() => Some(s.clone()),
@@ -145,7 +162,11 @@ fn from_row(mut row: serde_json::Map<String, serde_json::Value>) -> Result<Video
         Some(Value::String(s)) => s.trim().parse::<f64>().ok(),
         _ => None,
     };
-    let id = row.get("id").and_then(text).ok_or(Dropped(String::new()))?;
+    let Some(id) = row.get("id").and_then(text) else {
+        return Err(Refused::NoId {
+            columns: row.keys().cloned().collect(),
+        });
+    };
     let width = number(row.get("width")).filter(|w| *w > 0.0);
     let height = number(row.get("height")).filter(|h| *h > 0.0);
     let aspect = number(row.get("aspect_ratio"))
@@ -306,6 +327,19 @@ mod tests {
         assert!(reason.contains("flat"), "{reason}");
         // No size at all: kept, the worker checks the projection when it decodes.
         assert!(from_row(row(json!({"id": "y"}))).is_ok());
+    }
+
+    #[test]
+    fn a_row_without_an_id_refuses_the_manifest_and_says_its_columns() {
+        let dir = tempfile::tempdir().unwrap();
+        let csv = dir.path().join("videos.csv");
+        std::fs::write(&csv, "video_id,width,height\nabcdefghijk,3840,1920\n").unwrap();
+        let said = gather(&[csv.display().to_string()]).err().unwrap().to_string();
+        assert!(said.contains("videos.csv: row 1 has no id (its columns: "), "{said}");
+        assert!(
+            ["video_id", "width", "height"].iter().all(|c| said.contains(c)),
+            "{said}"
+        );
     }
 
     #[test]
