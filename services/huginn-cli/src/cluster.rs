@@ -62,6 +62,16 @@ fn priority(text: &str) -> Result<i32, String> {
     }
 }
 
+/// A job id as the coordinator gives them: 1 or more. Why: in the API 0 means "no job", so
+/// `dead --job 0` would list every job's dead videos.
+fn job_id(text: &str) -> Result<i64, String> {
+    match text.parse::<i64>() {
+        Ok(id) if id >= 1 => Ok(id),
+        Ok(_) => Err("job ids start at 1".to_owned()),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
 /// A failed RPC, said plainly: what was being done, then the status as
 /// [`huginn_service::status_line`] says it.
 fn rpc(what: &str, status: tonic::Status) -> anyhow::Error {
@@ -182,6 +192,7 @@ pub fn submit(args: &SubmitArgs) -> anyhow::Result<()> {
 #[derive(Debug, Args)]
 pub struct JobArgs {
     /// The job's id (as `huginn submit` printed it).
+    #[arg(value_parser = job_id, allow_negative_numbers = true)]
     pub job: i64,
     #[command(flatten)]
     pub remote: Remote,
@@ -272,6 +283,7 @@ where
 #[derive(Debug, Args)]
 pub struct WatchArgs {
     /// The job's id.
+    #[arg(value_parser = job_id, allow_negative_numbers = true)]
     pub job: i64,
     #[command(flatten)]
     pub remote: Remote,
@@ -391,7 +403,7 @@ pub struct DeadArgs {
     #[command(flatten)]
     pub remote: Remote,
     /// Only this job's videos.
-    #[arg(long)]
+    #[arg(long, value_parser = job_id, allow_negative_numbers = true)]
     pub job: Option<i64>,
     /// Most dead videos to show (the coordinator gives at most 10,000 at once).
     #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=10_000))]
@@ -444,7 +456,7 @@ pub struct RetryArgs {
     #[command(flatten)]
     pub remote: Remote,
     /// Every dead or failed video of this job.
-    #[arg(long, conflicts_with = "videos")]
+    #[arg(long, conflicts_with = "videos", value_parser = job_id, allow_negative_numbers = true)]
     pub job: Option<i64>,
     /// Every dead or failed video.
     #[arg(long, conflicts_with_all = ["videos", "job"])]
@@ -478,11 +490,11 @@ mod tests {
     use crate::Cli;
     use clap::Parser;
 
-    /// A limit of 0 used to print nothing (`jobs`) or the coordinator's default (`dead`);
-    /// a limit above what the coordinator gives, or a priority outside its range, was
-    /// refused only after connecting.
+    /// A limit of 0 used to print nothing (`jobs`) or the coordinator's default (`dead`), and
+    /// `dead --job 0` every job's dead videos; a limit above what the coordinator gives, or a
+    /// priority outside its range, was refused only after connecting.
     #[test]
-    fn limits_and_priorities_the_coordinator_cannot_take_are_refused_by_their_flag() {
+    fn values_the_coordinator_cannot_take_are_refused_by_their_flag() {
         for args in [
             ["huginn", "jobs", "--limit", "0"],
             ["huginn", "dead", "--limit", "0"],
@@ -499,6 +511,15 @@ mod tests {
             "{said}"
         );
         assert!(Cli::try_parse_from(["huginn", "submit", "v.mp4", "--priority", "-100"]).is_ok());
+        for args in [
+            &["huginn", "status", "0"][..],
+            &["huginn", "watch", "-1"],
+            &["huginn", "dead", "--job", "0"],
+            &["huginn", "retry", "--job", "-3"],
+        ] {
+            let said = Cli::try_parse_from(args).unwrap_err().to_string();
+            assert!(said.contains("job ids start at 1"), "{args:?}: {said}");
+        }
         for args in [
             ["huginn", "jobs", "--limit", "1"],
             ["huginn", "dead", "--limit", "10000"],
