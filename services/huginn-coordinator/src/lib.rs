@@ -460,34 +460,39 @@ mod tests {
         );
     }
 
-    /// These were taken silently as 10 ms, 1 s and a limit that refuses every request.
+    /// These were taken silently (as 10 ms, as 1 s, as a limit that refuses every request) or
+    /// panicked where they became a `Duration` (a NaN or a huge number of seconds).
     #[test]
-    fn a_loop_or_message_limit_of_zero_is_named_by_its_flag() {
+    fn times_and_limits_a_coordinator_cannot_use_are_named_by_their_flag() {
         let said = |change: &dyn Fn(&mut Config)| {
             let mut c = Config::local("postgres://x", "redis://x", "p");
             change(&mut c);
             c.validate().err().map(|e| e.to_string())
         };
-        assert_eq!(
-            said(&|c| c.reap_interval_ms = 0).as_deref(),
-            Some("--reap-interval-ms 0 must be at least 10")
-        );
-        assert_eq!(
-            said(&|c| c.reconcile_interval_s = 0.5).as_deref(),
-            Some("--reconcile-interval-s 0.5 must be at least 1")
-        );
-        assert_eq!(
-            said(&|c| c.max_message_mib = 0).as_deref(),
-            Some("--max-message-mib 0 must be 1 to 4096")
-        );
-        assert_eq!(
-            said(&|c| c.backoff_cap_seconds = 2e9).as_deref(),
-            Some("--backoff-cap-seconds 2000000000 must be a number of seconds from 0 to 1000000000")
-        );
-        assert_eq!(
-            said(&|c| c.lease_seconds = f64::NAN).as_deref(),
-            Some("--lease-seconds NaN must be a number of seconds from 0 to 1000000000")
-        );
+        let most = "must be a number of seconds from 0 to 1000000000";
+        type Change<'a> = &'a dyn Fn(&mut Config);
+        let refused: [(Change, String); 5] = [
+            (
+                &|c| c.reap_interval_ms = 0,
+                "--reap-interval-ms 0 must be at least 10".into(),
+            ),
+            (
+                &|c| c.reconcile_interval_s = 0.5,
+                "--reconcile-interval-s 0.5 must be at least 1".into(),
+            ),
+            (
+                &|c| c.max_message_mib = 0,
+                "--max-message-mib 0 must be 1 to 4096".into(),
+            ),
+            (
+                &|c| c.backoff_cap_seconds = 2e9,
+                format!("--backoff-cap-seconds 2000000000 {most}"),
+            ),
+            (&|c| c.lease_seconds = f64::NAN, format!("--lease-seconds NaN {most}")),
+        ];
+        for (change, expected) in refused {
+            assert_eq!(said(change), Some(expected));
+        }
         assert_eq!(said(&|c| c.reap_interval_ms = 10), None);
         assert_eq!(said(&|c| c.reconcile_interval_s = 1.0), None);
     }
