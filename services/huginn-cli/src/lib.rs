@@ -305,6 +305,15 @@ fn probe(args: &ProbeArgs) -> anyhow::Result<()> {
 const DEMO_YAWS: [f64; 4] = [0.0, 90.0, 180.0, 270.0];
 
 fn demo(args: &DemoArgs) -> anyhow::Result<()> {
+    // Checked before the scene is rendered, which takes a while.
+    let mine_config = huginn_mine::MineConfig {
+        rate_fps: args.rate,
+        ..huginn_mine::MineConfig::default()
+    };
+    mine_config.validate().map_err(|e| match e {
+        huginn_mine::ConfigError::Invalid(detail) => anyhow::anyhow!("--rate {}: {detail}", args.rate),
+        other => other.into(),
+    })?;
     let config = SynthConfig {
         kind: args.scene,
         seed: args.seed,
@@ -391,10 +400,6 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         .unwrap_or_else(|| format!("sqlite:{}", args.out.join("huginn.db").display()));
     println!();
     println!("4. mining the video (sift, prefilter, refinement, camera-height scale, propagation) into {db}");
-    let mine_config = huginn_mine::MineConfig {
-        rate_fps: args.rate,
-        ..huginn_mine::MineConfig::default()
-    };
     let mut miner = huginn_mine::Miner::new(mine_config)?;
     // The demo owns its database: running it again (another scene or seed, written to the
     // same place) replaces what it stored before.

@@ -110,6 +110,17 @@ fn probe_reports_the_tunnel_video_as_stretched_equirect() {
 }
 
 #[test]
+fn demo_refuses_a_bad_rate_before_rendering_anything() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("demo");
+    let out = huginn(&["demo", "--rate", "0", "--out", out_dir.to_str().unwrap()]);
+    assert!(!out.status.success(), "{}", text(&out));
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(said.contains("--rate 0: rate_fps 0 must be"), "{said}");
+    assert!(!out_dir.exists(), "the scene was rendered first");
+}
+
+#[test]
 fn probe_of_a_file_that_is_not_what_its_name_says_prints_one_line() {
     // FFmpeg's MJPEG decoder logs this at its fatal level; only Huginn's own line may show.
     let dir = tempfile::tempdir().unwrap();
