@@ -236,6 +236,13 @@ fn synth(args: &SynthArgs) -> anyhow::Result<()> {
 }
 
 fn render_scene(config: &SynthConfig, out: &Path) -> anyhow::Result<Truth> {
+    // The folder is made when missing; an existing file by that name would read as "File exists".
+    if out.exists() && !out.is_dir() {
+        bail!(
+            "--out {}: is a file, not a folder (it is where video.mp4 and truth.json go)",
+            out.display()
+        );
+    }
     let bar = progress_bar(config.frame_count(), "rendering");
     let truth = huginn_synth::synthesize(config, out, |done, _| bar.set_position(done))
         .with_context(|| format!("synthesising a {} scene into {}", config.kind.name(), out.display()))?;

@@ -110,7 +110,7 @@ fn probe_reports_the_tunnel_video_as_stretched_equirect() {
 }
 
 #[test]
-fn demo_refuses_a_bad_rate_before_rendering_anything() {
+fn demo_and_synth_refuse_a_bad_rate_or_out_before_rendering_anything() {
     let dir = tempfile::tempdir().unwrap();
     let out_dir = dir.path().join("demo");
     let out = huginn(&["demo", "--rate", "0", "--out", out_dir.to_str().unwrap()]);
@@ -118,6 +118,14 @@ fn demo_refuses_a_bad_rate_before_rendering_anything() {
     let said = String::from_utf8_lossy(&out.stderr);
     assert!(said.contains("--rate 0: rate_fps 0 must be"), "{said}");
     assert!(!out_dir.exists(), "the scene was rendered first");
+    // An --out that is a file is named as one.
+    std::fs::write(&out_dir, "").unwrap();
+    let out = huginn(&["synth", "--out", out_dir.to_str().unwrap(), "--seconds", "1"]);
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && said.contains("is a file, not a folder"),
+        "{said}"
+    );
 }
 
 #[test]
