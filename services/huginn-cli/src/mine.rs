@@ -421,6 +421,20 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<Evaluation> {
     if times.is_empty() {
         bail!("{db}: video {id} has no mined frames (run huginn mine first)");
     }
+    // The truth of another video by the same file name would be read without a word (each
+    // mined time takes the truth's nearest frame), so the mined frames must lie within it.
+    let fps = f64::from(truth.video.fps);
+    let truth_end = truth.frames.last().map_or(0.0, |f| f.time_s);
+    let mined_end = times.iter().copied().fold(0.0, f64::max);
+    if mined_end > truth_end + 0.5 / fps {
+        bail!(
+            "{}: describes a video of {} frames at {} fps (to {truth_end:.2} s), but {db}'s video \
+             {id} has frames mined up to {mined_end:.2} s: the truth is another video's",
+            args.truth.display(),
+            truth.video.frame_count,
+            truth.video.fps
+        );
+    }
     // The truth's pairs are counted over the window and views the video was mined with: with
     // any others, recall and precision would measure a search that never ran.
     let config = MineConfig::from_stored(&parameters).with_context(|| format!("{db}: video {id}"))?;

@@ -403,6 +403,29 @@ fn mine_then_eval_a_synthetic_video() {
         frame_poses["median_direction_error_deg"].as_f64().unwrap() <= 5.0,
         "{eval}"
     );
+    // The truth of a shorter video by the same file name is refused, not read as this one's.
+    let short = dir.path().join("short");
+    let out = huginn(&[
+        "synth",
+        "--out",
+        short.to_str().unwrap(),
+        "--seconds",
+        "2",
+        "--fps",
+        "2",
+        "--width",
+        "256",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let short_truth = short.join("truth.json");
+    let refused = huginn(&["eval", "--truth", short_truth.to_str().unwrap(), "--db", &db]);
+    let err = String::from_utf8_lossy(&refused.stderr).into_owned();
+    assert!(
+        !refused.status.success()
+            && err.contains("describes a video of 4 frames at 2 fps")
+            && err.contains("the truth is another video's"),
+        "{err}"
+    );
     // A --config that agrees changes nothing; one that does not is refused, naming how.
     assert_eq!(json(&eval_with(&["--config", config.to_str().unwrap()])), eval);
     let other = dir.path().join("other.toml");
