@@ -97,6 +97,21 @@ impl ParameterArgs {
     }
 }
 
+/// What to tell the user of a video with no spherical metadata whose frames are not 2:1: it
+/// is mined as a full sphere stretched to its aspect (as some real panorama videos are), and a
+/// flat video, which looks the same to the decoder, would give no pairs.
+fn stretched_warning(id: &str, layout: &huginn_media::PanoramaLayout) -> Option<String> {
+    (layout.projection_assumed && !layout.two_to_one).then(|| {
+        format!(
+            "{id}: {}×{} with no spherical metadata and not 2:1: mined as a full sphere stretched \
+             to {:.2}:1; a flat video would give no pairs",
+            layout.width,
+            layout.height,
+            f64::from(layout.width) / f64::from(layout.height)
+        )
+    })
+}
+
 /// The video's id in the store: its file name, which is what analysts see.
 pub fn video_id(path: &Path) -> String {
     path.file_name()
@@ -269,6 +284,11 @@ pub fn mine_videos(
                 continue;
             }
         };
+        if let Some(warning) = stretched_warning(id, &info.panorama) {
+            // With the bars out of the way, which would draw over it (and whose println prints
+            // nothing where stderr is not a terminal).
+            bars.suspend(|| eprintln!("warning: {warning}"));
+        }
         let expected = info
             .duration_s
             .map(|d| (d * config.rate_fps).ceil() as u64)
@@ -596,6 +616,26 @@ pub fn format_report(evaluation: &Evaluation) -> String {
 mod tests {
     use super::*;
     use serde_json::json;
+
+    #[test]
+    fn a_stretched_panorama_without_metadata_is_warned_of() {
+        let layout = |width, height, projection_assumed| huginn_media::PanoramaLayout {
+            crop: [0, 0, width, height],
+            width,
+            height,
+            two_to_one: huginn_core::equirect::is_two_to_one(width, height),
+            stereo: huginn_media::StereoLayout::Mono,
+            projection_assumed,
+        };
+        let said = stretched_warning("tunnel.webm", &layout(1920, 1080, true)).unwrap();
+        assert!(
+            said.starts_with("tunnel.webm: 1920×1080") && said.contains("1.78:1"),
+            "{said}"
+        );
+        // Declared equirectangular, or 2:1: nothing to say.
+        assert_eq!(stretched_warning("v", &layout(1920, 1080, false)), None);
+        assert_eq!(stretched_warning("v", &layout(3840, 1920, true)), None);
+    }
 
     #[test]
     fn a_skipped_video_names_the_settings_it_was_mined_with() {
