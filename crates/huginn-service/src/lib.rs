@@ -30,6 +30,21 @@ pub fn status_line(status: &tonic::Status) -> String {
     }
 }
 
+/// A count flag's value, which must be 1 or more (`value_parser = huginn_service::at_least_one::<u64>`):
+/// a zero there would make the binary do nothing (no slots, no jobs shown) or refuse every
+/// video (no bytes to download, no time to fetch), so clap refuses it by the flag.
+pub fn at_least_one<T>(text: &str) -> Result<T, String>
+where
+    T: std::str::FromStr + PartialOrd + From<u8>,
+    T::Err: std::fmt::Display,
+{
+    match text.parse::<T>() {
+        Ok(n) if n >= T::from(1) => Ok(n),
+        Ok(_) => Err("must be at least 1".to_owned()),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
 /// The longest time a flag may give, in seconds (about 31 years): long enough for any setting,
 /// short enough that a deadline of now plus it cannot overflow a clock.
 pub const MAX_FLAG_SECONDS: f64 = 1e9;
@@ -94,7 +109,7 @@ pub fn shutdown_signal() -> impl std::future::Future<Output = ()> + Send + 'stat
 
 #[cfg(test)]
 mod tests {
-    use super::{MAX_FLAG_SECONDS, error_line, flag_seconds, status_line};
+    use super::{MAX_FLAG_SECONDS, at_least_one, error_line, flag_seconds, status_line};
 
     #[derive(Debug, thiserror::Error)]
     #[error("{message}")]
@@ -145,6 +160,14 @@ mod tests {
         // What a channel that failed underneath gives: the cause, not "transport error".
         let failed = tonic::Status::from_error(Box::new(chain(&["transport error", "tcp connect error", "refused"])));
         assert_eq!(status_line(&failed), "transport error: tcp connect error: refused");
+    }
+
+    #[test]
+    fn a_count_must_be_at_least_one() {
+        assert_eq!(at_least_one::<u64>("3"), Ok(3));
+        assert_eq!(at_least_one::<usize>("1"), Ok(1));
+        assert_eq!(at_least_one::<u32>("0"), Err("must be at least 1".to_owned()));
+        assert!(at_least_one::<u64>("-1").is_err() && at_least_one::<u64>("x").is_err());
     }
 
     #[test]

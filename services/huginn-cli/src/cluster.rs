@@ -352,7 +352,7 @@ pub struct JobsArgs {
     #[command(flatten)]
     pub remote: Remote,
     /// Most jobs to show, newest first.
-    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u32).range(1..))]
+    #[arg(long, default_value_t = 20, value_parser = huginn_service::at_least_one::<u32>)]
     pub limit: u32,
     #[arg(long)]
     pub json: bool,

@@ -47,7 +47,7 @@ pub struct Config {
     #[arg(long, env = "HUGINN_WORKER_ID")]
     pub worker_id: Option<String>,
     /// Videos mined at once (at least 1).
-    #[arg(long, env = "HUGINN_CONCURRENCY", default_value_t = 1, value_parser = at_least_one)]
+    #[arg(long, env = "HUGINN_CONCURRENCY", default_value_t = 1, value_parser = huginn_service::at_least_one::<usize>)]
     pub concurrency: usize,
     /// Folders file:// sources may be read from, separated by ':'.
     #[arg(long, env = "HUGINN_ALLOW_ROOTS", value_delimiter = ':')]
@@ -56,10 +56,10 @@ pub struct Config {
     #[arg(long, env = "HUGINN_SCRATCH")]
     pub scratch: Option<PathBuf>,
     /// Largest download accepted, in MiB.
-    #[arg(long, env = "HUGINN_MAX_DOWNLOAD_MIB", default_value_t = 16384, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, env = "HUGINN_MAX_DOWNLOAD_MIB", default_value_t = 16384, value_parser = huginn_service::at_least_one::<u64>)]
     pub max_download_mib: u64,
     /// Longest a download may take, in seconds.
-    #[arg(long, env = "HUGINN_FETCH_TIMEOUT_SECONDS", default_value_t = 1800, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, env = "HUGINN_FETCH_TIMEOUT_SECONDS", default_value_t = 1800, value_parser = huginn_service::at_least_one::<u64>)]
     pub fetch_timeout_seconds: u64,
     /// The yt-dlp program for youtube: sources.
     #[arg(long, env = "HUGINN_YT_DLP", default_value = "yt-dlp")]
@@ -98,15 +98,6 @@ fn channel(config: &Config) -> anyhow::Result<tonic::transport::Channel> {
             .timeout(Duration::from_secs(60))
             .connect_lazy(),
     )
-}
-
-/// `--concurrency`: a count of slots, of which a worker needs one at least.
-fn at_least_one(text: &str) -> Result<usize, String> {
-    match text.parse::<usize>() {
-        Ok(0) => Err("must be at least 1".to_owned()),
-        Ok(n) => Ok(n),
-        Err(e) => Err(e.to_string()),
-    }
 }
 
 /// A length of time in seconds, as [`huginn_service::flag_seconds`] takes it. Why: a negative,
