@@ -317,10 +317,7 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         rate_fps: args.rate,
         ..huginn_mine::MineConfig::default()
     };
-    mine_config.validate().map_err(|e| match e {
-        huginn_mine::ConfigError::Invalid(detail) => anyhow::anyhow!("--rate {}: {detail}", args.rate),
-        other => other.into(),
-    })?;
+    mine::validated_after(&format!("--rate {}", args.rate), &mine_config)?;
     let config = SynthConfig {
         kind: args.scene,
         seed: args.seed,

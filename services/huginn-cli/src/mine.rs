@@ -68,10 +68,7 @@ impl ParameterArgs {
         };
         let mut set = |flag: String, change: &dyn Fn(&mut MineConfig)| -> anyhow::Result<()> {
             change(&mut c);
-            c.validate().map_err(|e| match e {
-                ConfigError::Invalid(detail) => anyhow::anyhow!("{flag}: {detail}"),
-                other => other.into(),
-            })
+            validated_after(&flag, &c)
         };
         if let Some(r) = self.rate {
             set(format!("--rate {r}"), &|c| c.rate_fps = r)?;
@@ -95,6 +92,15 @@ impl ParameterArgs {
         c.validate()?;
         Ok(c)
     }
+}
+
+/// `config` validated, a value it refuses named by `flag`, the one that set it
+/// (`--window 1: window 1 must be at least 2`).
+pub(crate) fn validated_after(flag: &str, config: &MineConfig) -> anyhow::Result<()> {
+    config.validate().map_err(|e| match e {
+        ConfigError::Invalid(detail) => anyhow::anyhow!("{flag}: {detail}"),
+        other => other.into(),
+    })
 }
 
 /// What to tell the user of a video with no spherical metadata whose frames are not 2:1: it
