@@ -11,12 +11,19 @@ pub fn error_line(error: &(dyn std::error::Error + 'static)) -> String {
     let mut source = error.source();
     while let Some(cause) = source {
         let said = cause.to_string();
-        if !line.ends_with(&said) {
+        if !ends_with_words(&line, &said) {
             line = format!("{line}: {said}");
         }
         source = cause.source();
     }
     line
+}
+
+/// Whether `line` ends with `words` as whole words: "host unreachable" does not end with the
+/// words "reachable", and a cause saying only that would be lost.
+fn ends_with_words(line: &str, words: &str) -> bool {
+    line.strip_suffix(words)
+        .is_some_and(|before| !before.ends_with(|c: char| c.is_alphanumeric()))
 }
 
 /// A gRPC status as a person reads it: what failed underneath, where the channel failed (the
@@ -148,6 +155,9 @@ mod tests {
             "timed out reading: timed out"
         );
         assert_eq!(said(&["alone"]), "alone");
+        // The words must end the line whole: a cause that ends a longer word is its own.
+        assert_eq!(said(&["host unreachable", "reachable"]), "host unreachable: reachable");
+        assert_eq!(said(&["refused", "refused"]), "refused");
         // Through anyhow, context and all.
         let wrapped = anyhow::Error::new(chain(&["inner", "inner"])).context("outer");
         assert_eq!(error_line(&*wrapped), "outer: inner");
