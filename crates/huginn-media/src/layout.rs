@@ -65,6 +65,23 @@ pub struct PanoramaLayout {
     pub projection_assumed: bool,
 }
 
+impl PanoramaLayout {
+    /// What to tell whoever mines a video with no spherical metadata whose frames are not
+    /// 2:1: it is mined as a full sphere stretched to its aspect (as some real panorama videos
+    /// are), and a flat video, which looks the same to the decoder, would give no pairs.
+    pub fn stretched_warning(&self) -> Option<String> {
+        (self.projection_assumed && !self.two_to_one).then(|| {
+            format!(
+                "{}×{} with no spherical metadata and not 2:1: mined as a full sphere stretched \
+                 to {:.2}:1; a flat video would give no pairs",
+                self.width,
+                self.height,
+                f64::from(self.width) / f64::from(self.height)
+            )
+        })
+    }
+}
+
 /// Applies the policy above to a decoded frame size and the file's metadata.
 pub fn panorama_layout(
     path: &Path,
@@ -137,6 +154,17 @@ mod tests {
         let l = panorama_layout(Path::new("x"), 1920, 1080, None, &StereoLayout::Mono).unwrap();
         assert!(!l.two_to_one && l.projection_assumed);
         assert_eq!((l.width, l.height), (1920, 1080));
+        let warning = l.stretched_warning().unwrap();
+        assert!(
+            warning.starts_with("1920×1080 with no spherical metadata") && warning.contains("1.78:1"),
+            "{warning}"
+        );
+        // Declared, or 2:1, it is what it looks like: nothing to say.
+        let declared = meta(DeclaredProjection::Equirectangular);
+        let l = panorama_layout(Path::new("x"), 1920, 1080, Some(&declared), &StereoLayout::Mono).unwrap();
+        assert_eq!(l.stretched_warning(), None);
+        let l = panorama_layout(Path::new("x"), 2048, 1024, None, &StereoLayout::Mono).unwrap();
+        assert_eq!(l.stretched_warning(), None);
     }
 
     #[test]

@@ -95,6 +95,10 @@ pub struct Summary {
     /// agreeing group (`frame_pose_agreement_deg`): stored with their own pose, left out of
     /// the frame pair's.
     pub disagreeing_view_pairs: usize,
+    /// Set where the video declared no spherical metadata and its frames are not 2:1: what
+    /// `PanoramaLayout::stretched_warning` says, stored with the summary for whoever wonders
+    /// why a video gave no pairs (a flat video is mined as a stretched sphere).
+    pub layout_warning: Option<String>,
 }
 
 /// One line for people: what the run spent and what it kept.
@@ -318,6 +322,7 @@ impl Miner {
             .then(|| search::CallBank::new(self.config.prefilter_keep, p.most_calls_per_frame_pair, p.carry_calls));
         let reader = VideoReader::open(video)?;
         let (pw, ph) = (reader.info().panorama.width, reader.info().panorama.height);
+        let layout_warning = reader.info().panorama.stretched_warning();
         let (ww, wh) = if pw > self.config.working_width {
             (self.config.working_width, self.config.working_width / 2)
         } else {
@@ -423,6 +428,7 @@ impl Miner {
             graph_scales(&mut kept, &self.config, &mut summary);
         }
         summary.frames = frame_rows.len();
+        summary.layout_warning = layout_warning;
         summary.kept = kept.len();
         summary.kept_by_window = kept.iter().filter(|k| k.found_by == FoundBy::Window).count();
         summary.kept_by_propagation = kept.len() - summary.kept_by_window;

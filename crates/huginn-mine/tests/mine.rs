@@ -108,6 +108,8 @@ fn mining_synthetic_scenes_meets_the_goals() {
         let mined = mine(dir.path(), &config, None);
         let r = evaluate_mined(&truth, &config, &mined);
         eprintln!("{}: {:?}\n   {:?}", kind.name(), mined.summary, r);
+        // Synthetic videos carry their spherical metadata: nothing to warn of.
+        assert_eq!(mined.summary.layout_warning, None);
         // The frame pairs' panorama poses: over the view pairs that agree on the rotation, so
         // that one wrong view pair (tens of degrees off) does not pull them away. Before, a
         // tenth of the room's frame pairs were 13° or more off; now a tenth are ~1° off.
@@ -517,6 +519,9 @@ fn tunnel_rotations_compose_and_translations_run_along_the_tunnel() {
     let mut miner = Miner::with_models(config, model, None);
     let mined = miner.mine(&video, |_| {}).unwrap();
     assert!(mined.frames.len() >= 36, "{} frames at 5 fps", mined.frames.len());
+    // The tunnel declares no spherical metadata and is not 2:1: the summary says so.
+    let warning = mined.summary.layout_warning.as_deref().unwrap_or_default();
+    assert!(warning.contains("no spherical metadata and not 2:1"), "{warning:?}");
     let rotation = |a: u32, b: u32| {
         mined
             .frame_pairs

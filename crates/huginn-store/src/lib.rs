@@ -191,10 +191,15 @@ pub struct VideoRecord {
     pub pair_count: Option<i32>,
     /// Where the video came from (`file://…`, `https://…`, `youtube:…`).
     pub source_uri: String,
+    /// The panorama's size, frame rate and length as submitted or probed, where known.
+    pub width: Option<i32>,
+    pub height: Option<i32>,
+    pub fps: Option<f64>,
+    pub duration_s: Option<f64>,
 }
 
 /// The columns both backends select for a [`VideoRecord`], in this order.
-pub(crate) const VIDEO_COLUMNS: &str = "id, job_id, state, attempts, last_error, current_epoch, committed_epoch, stale_commits, frame_count, pair_count, source_uri";
+pub(crate) const VIDEO_COLUMNS: &str = "id, job_id, state, attempts, last_error, current_epoch, committed_epoch, stale_commits, frame_count, pair_count, source_uri, width, height, fps, duration_s";
 
 pub(crate) type VideoRow = (
     String,
@@ -208,6 +213,10 @@ pub(crate) type VideoRow = (
     Option<i32>,
     Option<i32>,
     String,
+    Option<i32>,
+    Option<i32>,
+    Option<f64>,
+    Option<f64>,
 );
 
 impl From<VideoRow> for VideoRecord {
@@ -224,6 +233,10 @@ impl From<VideoRow> for VideoRecord {
             frame_count: r.8,
             pair_count: r.9,
             source_uri: r.10,
+            width: r.11,
+            height: r.12,
+            fps: r.13,
+            duration_s: r.14,
         }
     }
 }

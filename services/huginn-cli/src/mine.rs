@@ -103,21 +103,6 @@ pub(crate) fn validated_after(flag: &str, config: &MineConfig) -> anyhow::Result
     })
 }
 
-/// What to tell the user of a video with no spherical metadata whose frames are not 2:1: it
-/// is mined as a full sphere stretched to its aspect (as some real panorama videos are), and a
-/// flat video, which looks the same to the decoder, would give no pairs.
-fn stretched_warning(id: &str, layout: &huginn_media::PanoramaLayout) -> Option<String> {
-    (layout.projection_assumed && !layout.two_to_one).then(|| {
-        format!(
-            "{id}: {}×{} with no spherical metadata and not 2:1: mined as a full sphere stretched \
-             to {:.2}:1; a flat video would give no pairs",
-            layout.width,
-            layout.height,
-            f64::from(layout.width) / f64::from(layout.height)
-        )
-    })
-}
-
 /// The video's id in the store: its file name, which is what analysts see.
 pub fn video_id(path: &Path) -> String {
     path.file_name()
@@ -290,10 +275,10 @@ pub fn mine_videos(
                 continue;
             }
         };
-        if let Some(warning) = stretched_warning(id, &info.panorama) {
+        if let Some(warning) = info.panorama.stretched_warning() {
             // With the bars out of the way, which would draw over it (and whose println prints
             // nothing where stderr is not a terminal).
-            bars.suspend(|| eprintln!("warning: {warning}"));
+            bars.suspend(|| eprintln!("warning: {id}: {warning}"));
         }
         let expected = info
             .duration_s
@@ -414,6 +399,45 @@ pub struct Evaluation {
     pub frame_poses: huginn_mine::eval::FramePoseReport,
 }
 
+/// How a truth file describes its video, for a message.
+fn described(video: &huginn_synth::truth::VideoEntry) -> String {
+    let seconds = video.frame_count as f64 / f64::from(video.fps.max(1));
+    format!(
+        "a {}×{} video of {} frames at {} fps ({seconds:.2} s)",
+        video.width, video.height, video.frame_count, video.fps
+    )
+}
+
+/// How the stored video differs from the one the truth describes, if it does: its size,
+/// frame rate or length where the store holds them (probed by `huginn mine`), and else
+/// whether frames were mined after the truth's video ends. `None` when they agree.
+fn truth_mismatch(
+    truth: &huginn_synth::truth::VideoEntry,
+    stored: &huginn_store::VideoRecord,
+    mined_times_s: &[f64],
+) -> Option<String> {
+    let fps = f64::from(truth.fps.max(1));
+    if let (Some(width), Some(height)) = (stored.width, stored.height)
+        && (i64::from(width) != i64::from(truth.width) || i64::from(height) != i64::from(truth.height))
+    {
+        return Some(format!("is {width}×{height}"));
+    }
+    if let Some(stored_fps) = stored.fps
+        && (stored_fps - fps).abs() > 1e-3 * fps
+    {
+        return Some(format!("runs at {stored_fps} fps"));
+    }
+    // A container's duration may differ from frames ÷ rate by a frame's length.
+    let seconds = truth.frame_count as f64 / fps;
+    if let Some(duration) = stored.duration_s
+        && (duration - seconds).abs() > 1.5 / fps
+    {
+        return Some(format!("lasts {duration:.2} s"));
+    }
+    let mined_end = mined_times_s.iter().copied().fold(0.0, f64::max);
+    (mined_end > seconds - 0.5 / fps).then(|| format!("has frames mined up to {mined_end:.2} s"))
+}
+
 pub fn evaluate(args: &EvalArgs) -> anyhow::Result<Evaluation> {
     let truth = huginn_synth::Truth::load(&args.truth)?;
     let id = args
@@ -422,11 +446,12 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<Evaluation> {
         .unwrap_or_else(|| video_id(Path::new(&truth.video.file)));
     // Messages name the database without its password.
     let db = huginn_store::shown_database_url(&args.db);
-    let (pairs, frame_pairs, summary, times, parameters) = block_on(async {
+    let stored = block_on(async {
         let store = Store::open_existing(&args.db)
             .await
             .with_context(|| format!("opening {db}"))?;
-        if let Err(huginn_store::StoreError::UnknownVideo(_)) = store.video(&id).await {
+        let record = store.video(&id).await;
+        if let Err(huginn_store::StoreError::UnknownVideo(_)) = record {
             // Say what it does hold: the id is the mined file's name, and the truth's may differ.
             const SHOWN: usize = 10;
             let ids = store.mined_video_ids(SHOWN + 1).await?;
@@ -437,28 +462,25 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<Evaluation> {
             };
             bail!("{db} holds no video {id:?} ({held}); --video ID names the one to evaluate");
         }
+        let record = record?;
         let pairs = store.stored_pairs(&id).await?;
         let frame_pairs = store.stored_frame_pairs(&id).await?;
         let summary = store.summary(&id).await?;
         let times = store.frame_times(&id).await?;
         let parameters = store.mined_parameters(&id).await?;
-        anyhow::Ok((pairs, frame_pairs, summary, times, parameters))
+        anyhow::Ok((record, pairs, frame_pairs, summary, times, parameters))
     })??;
+    let (record, pairs, frame_pairs, summary, times, parameters) = stored;
     if times.is_empty() {
         bail!("{db}: video {id} has no mined frames (run huginn mine first)");
     }
     // The truth of another video by the same file name would be read without a word (each
-    // mined time takes the truth's nearest frame), so the mined frames must lie within it.
-    let fps = f64::from(truth.video.fps);
-    let truth_end = truth.frames.last().map_or(0.0, |f| f.time_s);
-    let mined_end = times.iter().copied().fold(0.0, f64::max);
-    if mined_end > truth_end + 0.5 / fps {
+    // mined time takes the truth's nearest frame).
+    if let Some(mismatch) = truth_mismatch(&truth.video, &record, &times) {
         bail!(
-            "{}: describes a video of {} frames at {} fps (to {truth_end:.2} s), but {db}'s video \
-             {id} has frames mined up to {mined_end:.2} s: the truth is another video's",
+            "{}: describes {}, but {db}'s video {id} {mismatch}: the truth is another video's",
             args.truth.display(),
-            truth.video.frame_count,
-            truth.video.fps
+            described(&truth.video)
         );
     }
     // The truth's pairs are counted over the window and views the video was mined with: with
@@ -624,23 +646,50 @@ mod tests {
     use serde_json::json;
 
     #[test]
-    fn a_stretched_panorama_without_metadata_is_warned_of() {
-        let layout = |width, height, projection_assumed| huginn_media::PanoramaLayout {
-            crop: [0, 0, width, height],
-            width,
-            height,
-            two_to_one: huginn_core::equirect::is_two_to_one(width, height),
-            stereo: huginn_media::StereoLayout::Mono,
-            projection_assumed,
+    fn a_truth_of_another_video_is_told_by_what_the_store_holds() {
+        let truth = huginn_synth::truth::VideoEntry {
+            file: "video.mp4".into(),
+            width: 1024,
+            height: 512,
+            fps: 2,
+            frame_count: 10,
         };
-        let said = stretched_warning("tunnel.webm", &layout(1920, 1080, true)).unwrap();
-        assert!(
-            said.starts_with("tunnel.webm: 1920×1080") && said.contains("1.78:1"),
-            "{said}"
+        let stored = |width, fps, duration_s| huginn_store::VideoRecord {
+            id: "video.mp4".into(),
+            job_id: 1,
+            state: "done".into(),
+            attempts: 1,
+            last_error: None,
+            current_epoch: 1,
+            committed_epoch: Some(1),
+            stale_commits: 0,
+            frame_count: Some(5),
+            pair_count: Some(3),
+            source_uri: "file:///video.mp4".into(),
+            width,
+            height: width.map(|w| w / 2),
+            fps,
+            duration_s,
+        };
+        let mined = [0.0, 1.0, 2.0, 3.0, 4.0];
+        let known = |width, fps, duration| truth_mismatch(&truth, &stored(width, fps, duration), &mined);
+        assert_eq!(known(Some(1024), Some(2.0), Some(5.0)), None);
+        // A container's length may be a frame off.
+        assert_eq!(known(Some(1024), Some(2.0), Some(5.5)), None);
+        assert_eq!(known(Some(2048), Some(2.0), Some(5.0)).as_deref(), Some("is 2048×1024"));
+        assert_eq!(
+            known(Some(1024), Some(2.5), Some(5.0)).as_deref(),
+            Some("runs at 2.5 fps")
         );
-        // Declared equirectangular, or 2:1: nothing to say.
-        assert_eq!(stretched_warning("v", &layout(1920, 1080, false)), None);
-        assert_eq!(stretched_warning("v", &layout(3840, 1920, true)), None);
+        assert_eq!(known(Some(1024), Some(2.0), Some(6.0)).as_deref(), Some("lasts 6.00 s"));
+        // With nothing stored but the frames' times, only frames past the truth's end tell.
+        assert_eq!(known(None, None, None), None);
+        let past = [0.0, 2.0, 4.0, 6.0];
+        assert_eq!(
+            truth_mismatch(&truth, &stored(None, None, None), &past).as_deref(),
+            Some("has frames mined up to 6.00 s")
+        );
+        assert_eq!(described(&truth), "a 1024×512 video of 10 frames at 2 fps (5.00 s)");
     }
 
     #[test]

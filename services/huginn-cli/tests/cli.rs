@@ -403,27 +403,42 @@ fn mine_then_eval_a_synthetic_video() {
         frame_poses["median_direction_error_deg"].as_f64().unwrap() <= 5.0,
         "{eval}"
     );
-    // The truth of a shorter video by the same file name is refused, not read as this one's.
-    let short = dir.path().join("short");
-    let out = huginn(&[
-        "synth",
-        "--out",
-        short.to_str().unwrap(),
-        "--seconds",
-        "2",
-        "--fps",
-        "2",
-        "--width",
-        "256",
-    ]);
-    assert!(out.status.success(), "{}", text(&out));
-    let short_truth = short.join("truth.json");
-    let refused = huginn(&["eval", "--truth", short_truth.to_str().unwrap(), "--db", &db]);
-    let err = String::from_utf8_lossy(&refused.stderr).into_owned();
+    // The truth of another video by the same file name is refused, not read as this one's:
+    // one of another size, and one of the same size but a second longer.
+    let other_truth = |name: &str, seconds: &str, width: &str| {
+        let folder = dir.path().join(name);
+        let out = huginn(&[
+            "synth",
+            "--out",
+            folder.to_str().unwrap(),
+            "--seconds",
+            seconds,
+            "--fps",
+            "2",
+            "--width",
+            width,
+        ]);
+        assert!(out.status.success(), "{}", text(&out));
+        let refused = huginn(&[
+            "eval",
+            "--truth",
+            folder.join("truth.json").to_str().unwrap(),
+            "--db",
+            &db,
+        ]);
+        assert!(!refused.status.success(), "{}", text(&refused));
+        String::from_utf8_lossy(&refused.stderr).into_owned()
+    };
+    let err = other_truth("small", "2", "256");
     assert!(
-        !refused.status.success()
-            && err.contains("describes a video of 4 frames at 2 fps")
-            && err.contains("the truth is another video's"),
+        err.contains("describes a 256×128 video of 4 frames at 2 fps (2.00 s)")
+            && err.contains("video.mp4 is 1024×512: the truth is another video's"),
+        "{err}"
+    );
+    let err = other_truth("longer", "6", "1024");
+    assert!(
+        err.contains("describes a 1024×512 video of 12 frames at 2 fps (6.00 s)")
+            && err.contains("video.mp4 lasts 5.00 s: the truth is another video's"),
         "{err}"
     );
     // A --config that agrees changes nothing; one that does not is refused, naming how.
