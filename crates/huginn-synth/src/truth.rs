@@ -92,11 +92,13 @@ pub struct Truth {
 impl Truth {
     pub fn load(path: impl AsRef<Path>) -> Result<Self, SynthError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|error| SynthError::Io {
+        // Bytes, not text: a file that is not UTF-8 (a video given for its truth) is not JSON
+        // either, and is told as a bad truth file rather than as an I/O error.
+        let bytes = std::fs::read(path).map_err(|error| SynthError::Io {
             path: path.to_owned(),
             error,
         })?;
-        let truth: Truth = serde_json::from_str(&text).map_err(|e| SynthError::BadTruth {
+        let truth: Truth = serde_json::from_slice(&bytes).map_err(|e| SynthError::BadTruth {
             path: path.to_owned(),
             detail: e.to_string(),
         })?;

@@ -139,7 +139,9 @@ pub fn mine(args: &MineArgs) -> anyhow::Result<()> {
     }
     let mut miner = Miner::new(config.clone())?;
     let run = mine_videos(&mut miner, &args.videos, &args.db, args.replace, true)?;
-    println!("{}", run.summary);
+    if !run.summary.is_empty() {
+        println!("{}", run.summary);
+    }
     run.into_result()
 }
 
@@ -352,7 +354,10 @@ pub fn mine_videos(
         };
         lines.push(format!("{id}: {}{replaced}", mined.summary));
     }
-    lines.push(format!("stored in {db}"));
+    // Only where something is: a run whose every video failed says so in its error alone.
+    if !lines.is_empty() {
+        lines.push(format!("stored in {db}"));
+    }
     Ok(MineRun {
         summary: lines.join("\n"),
         failed,

@@ -562,6 +562,15 @@ fn mine_then_eval_a_synthetic_video() {
             vec!["eval", "--truth", "/missing.json", "--db", db.as_str()],
             "/missing.json",
         ),
+        // The video given for its truth, and the truth for a video.
+        (
+            vec!["eval", "--truth", video.to_str().unwrap(), "--db", db.as_str()],
+            "video.mp4: not a valid truth file: expected value at line 1 column 1",
+        ),
+        (
+            vec!["mine", truth.to_str().unwrap(), "--db", db.as_str()],
+            "truth.json: not a recognised video container",
+        ),
         // An id the database does not hold: it says which it does.
         (
             vec![
@@ -580,6 +589,12 @@ fn mine_then_eval_a_synthetic_video() {
         assert!(!out.status.success(), "{args:?}");
         assert!(
             String::from_utf8_lossy(&out.stderr).contains(says),
+            "{args:?}: {}",
+            text(&out)
+        );
+        // Nothing was stored, and nothing says it was.
+        assert!(
+            !String::from_utf8_lossy(&out.stdout).contains("stored in"),
             "{args:?}: {}",
             text(&out)
         );
