@@ -235,6 +235,25 @@ fn synth(args: &SynthArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Synth and demo write OUT/video.mp4 and OUT/truth.json over an earlier scene's, so that they
+/// can be run again; but a folder whose video.mp4 or truth.json is not an earlier scene's (a
+/// user's own video, say) is refused, since writing there would destroy it.
+fn refuse_overwriting_other_files(out: &Path) -> anyhow::Result<()> {
+    let (video, truth) = (out.join("video.mp4"), out.join("truth.json"));
+    let earlier_scene = truth.is_file() && Truth::load(&truth).is_ok();
+    for file in [&truth, &video] {
+        if file.exists() && !earlier_scene {
+            bail!(
+                "--out {}: holds a {} that no earlier huginn synth wrote (no truth.json of its \
+                 own beside it); not overwritten: give another folder",
+                out.display(),
+                file.file_name().unwrap_or_default().to_string_lossy()
+            );
+        }
+    }
+    Ok(())
+}
+
 fn render_scene(config: &SynthConfig, out: &Path) -> anyhow::Result<Truth> {
     // The folder is made when missing; an existing file by that name would read as "File exists".
     if out.exists() && !out.is_dir() {
@@ -243,6 +262,7 @@ fn render_scene(config: &SynthConfig, out: &Path) -> anyhow::Result<Truth> {
             out.display()
         );
     }
+    refuse_overwriting_other_files(out)?;
     let bar = progress_bar(config.frame_count(), "rendering");
     let truth = huginn_synth::synthesize(config, out, |done, _| bar.set_position(done))
         .with_context(|| format!("synthesising a {} scene into {}", config.kind.name(), out.display()))?;

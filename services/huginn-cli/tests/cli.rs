@@ -181,6 +181,41 @@ fn synth_writes_a_video_and_its_truth() {
         "{}",
         text(&bad)
     );
+    // Run again into the same folder, it writes over its own scene.
+    let again = huginn(&[
+        "synth",
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--seconds",
+        "0.5",
+        "--width",
+        "256",
+    ]);
+    assert!(again.status.success(), "{}", text(&again));
+    // But not over a video.mp4 or truth.json it did not write.
+    let own = dir.path().join("own");
+    std::fs::create_dir(&own).unwrap();
+    for (name, other) in [("video.mp4", "truth.json"), ("truth.json", "video.mp4")] {
+        std::fs::write(own.join(name), "someone's own file").unwrap();
+        let refused = huginn(&[
+            "synth",
+            "--out",
+            own.to_str().unwrap(),
+            "--seconds",
+            "0.5",
+            "--width",
+            "256",
+        ]);
+        assert!(
+            !refused.status.success()
+                && text(&refused).contains(&format!("holds a {name} that no earlier huginn synth wrote")),
+            "{}",
+            text(&refused)
+        );
+        assert_eq!(std::fs::read_to_string(own.join(name)).unwrap(), "someone's own file");
+        assert!(!own.join(other).exists());
+        std::fs::remove_file(own.join(name)).unwrap();
+    }
 }
 
 #[test]
