@@ -413,26 +413,23 @@ fn described(video: &huginn_synth::truth::VideoEntry) -> String {
     )
 }
 
-/// How the stored video differs from the one the truth describes, if it does: its size,
-/// frame rate or length where the store holds them (probed by `huginn mine`), and else
-/// whether frames were mined after the truth's video ends. `None` when they agree.
+/// How the stored video differs from the one the truth describes, if it does: its shape or
+/// its length where the store holds them (probed by `huginn mine`), and else whether frames
+/// were mined after the truth's video ends. `None` when they agree. Its size and frame rate
+/// alone are not compared: a copy scaled or re-encoded at another rate has the same poses at
+/// the same times, and its truth is still this one.
 fn truth_mismatch(
     truth: &huginn_synth::truth::VideoEntry,
     stored: &huginn_store::VideoRecord,
     mined_times_s: &[f64],
 ) -> Option<String> {
-    let fps = f64::from(truth.fps.max(1));
     if let (Some(width), Some(height)) = (stored.width, stored.height)
-        && (i64::from(width) != i64::from(truth.width) || i64::from(height) != i64::from(truth.height))
+        && i64::from(width) * i64::from(truth.height) != i64::from(height) * i64::from(truth.width)
     {
         return Some(format!("is {width}×{height}"));
     }
-    if let Some(stored_fps) = stored.fps
-        && (stored_fps - fps).abs() > 1e-3 * fps
-    {
-        return Some(format!("runs at {stored_fps} fps"));
-    }
     // A container's duration may differ from frames ÷ rate by a frame's length.
+    let fps = f64::from(truth.fps.max(1));
     let seconds = truth.frame_count as f64 / fps;
     if let Some(duration) = stored.duration_s
         && (duration - seconds).abs() > 1.5 / fps
@@ -659,7 +656,7 @@ mod tests {
             fps: 2,
             frame_count: 10,
         };
-        let stored = |width, fps, duration_s| huginn_store::VideoRecord {
+        let stored = |width: Option<i32>, height: Option<i32>, duration_s| huginn_store::VideoRecord {
             id: "video.mp4".into(),
             job_id: 1,
             state: "done".into(),
@@ -672,21 +669,21 @@ mod tests {
             pair_count: Some(3),
             source_uri: "file:///video.mp4".into(),
             width,
-            height: width.map(|w| w / 2),
-            fps,
+            height,
+            fps: Some(2.0),
             duration_s,
         };
         let mined = [0.0, 1.0, 2.0, 3.0, 4.0];
-        let known = |width, fps, duration| truth_mismatch(&truth, &stored(width, fps, duration), &mined);
-        assert_eq!(known(Some(1024), Some(2.0), Some(5.0)), None);
-        // A container's length may be a frame off.
-        assert_eq!(known(Some(1024), Some(2.0), Some(5.5)), None);
-        assert_eq!(known(Some(2048), Some(2.0), Some(5.0)).as_deref(), Some("is 2048×1024"));
+        let known = |width, height, duration| truth_mismatch(&truth, &stored(width, height, duration), &mined);
+        assert_eq!(known(Some(1024), Some(512), Some(5.0)), None);
+        // A container's length may be a frame off; a copy scaled down is the same video.
+        assert_eq!(known(Some(1024), Some(512), Some(5.5)), None);
+        assert_eq!(known(Some(512), Some(256), Some(5.0)), None);
         assert_eq!(
-            known(Some(1024), Some(2.5), Some(5.0)).as_deref(),
-            Some("runs at 2.5 fps")
+            known(Some(1920), Some(1080), Some(5.0)).as_deref(),
+            Some("is 1920×1080")
         );
-        assert_eq!(known(Some(1024), Some(2.0), Some(6.0)).as_deref(), Some("lasts 6.00 s"));
+        assert_eq!(known(Some(1024), Some(512), Some(6.0)).as_deref(), Some("lasts 6.00 s"));
         // With nothing stored but the frames' times, only frames past the truth's end tell.
         assert_eq!(known(None, None, None), None);
         let past = [0.0, 2.0, 4.0, 6.0];

@@ -439,7 +439,7 @@ fn mine_then_eval_a_synthetic_video() {
         "{eval}"
     );
     // The truth of another video by the same file name is refused, not read as this one's:
-    // one of another size, and one of the same size but a second longer.
+    // one shorter (and smaller), and one of the same size but a second longer.
     let other_truth = |name: &str, seconds: &str, width: &str| {
         let folder = dir.path().join(name);
         let out = huginn(&[
@@ -467,7 +467,7 @@ fn mine_then_eval_a_synthetic_video() {
     let err = other_truth("small", "2", "256");
     assert!(
         err.contains("describes a 256×128 video of 4 frames at 2 fps (2.00 s)")
-            && err.contains("video.mp4 is 1024×512: the truth is another video's"),
+            && err.contains("video.mp4 lasts 5.00 s: the truth is another video's"),
         "{err}"
     );
     let err = other_truth("longer", "6", "1024");
