@@ -361,9 +361,13 @@ impl Cluster {
         Ok(found)
     }
 
-    /// Creates a job with its videos in one transaction, or returns the job an idempotency
-    /// key already names (adding nothing). An id the store holds from another source is
-    /// [`StoreError::SourceConflict`], and then no job is created.
+    /// Creates a job with its videos in one transaction, or, where an idempotency key names a
+    /// job already, adds to that job those of the videos it lacks: a submit cut off part-way
+    /// (a client sends a long list in parts) is completed by repeating it, and a repeat of a
+    /// whole one adds nothing. A repeat with other mining parameters or priority than the
+    /// job's is [`StoreError::KeyReused`], one of a cancelled job [`StoreError::JobCancelled`].
+    /// An id the store holds from another source is [`StoreError::SourceConflict`], and then
+    /// nothing is created or added.
     pub async fn submit(
         &self,
         idempotency_key: Option<&str>,
@@ -382,15 +386,51 @@ impl Cluster {
         .fetch_optional(&mut *tx)
         .await?;
         let Some((job_id,)) = inserted else {
-            let (job_id,): (i64,) = sqlx::query_as("SELECT id FROM jobs WHERE idempotency_key = $1")
-                .bind(idempotency_key)
-                .fetch_one(&mut *tx)
-                .await?;
+            let (job_id, stored_set, stored_priority, state): (i64, i64, i32, String) = sqlx::query_as(
+                "SELECT id, parameter_set_id, priority, state FROM jobs WHERE idempotency_key = $1 FOR UPDATE",
+            )
+            .bind(idempotency_key)
+            .fetch_one(&mut *tx)
+            .await?;
+            let mut differences = Vec::new();
+            if stored_set != parameter_set_id {
+                let sets: Vec<(i64, String)> =
+                    sqlx::query_as("SELECT id, parameters::text FROM parameter_sets WHERE id = ANY($1)")
+                        .bind(vec![stored_set, parameter_set_id])
+                        .fetch_all(&mut *tx)
+                        .await?;
+                let of = |id: i64| {
+                    sets.iter()
+                        .find(|(i, _)| *i == id)
+                        .and_then(|(_, text)| serde_json::from_str(text).ok())
+                        .unwrap_or_default()
+                };
+                let listed = crate::setting_differences(&of(stored_set), &of(parameter_set_id), ("in the job", "here"));
+                if listed.is_empty() {
+                    differences.push("other mining parameters".to_owned());
+                }
+                differences.extend(listed);
+            }
+            if stored_priority != priority {
+                differences.push(format!("priority {stored_priority} in the job, {priority} here"));
+            }
+            if !differences.is_empty() {
+                return Err(StoreError::KeyReused {
+                    key: idempotency_key.unwrap_or_default().to_owned(),
+                    job_id,
+                    differences: differences.join(", "),
+                });
+            }
+            if state == "cancelled" {
+                return Err(StoreError::JobCancelled(job_id));
+            }
+            let added = crate::postgres::insert_videos(&mut tx, job_id, videos).await?;
+            tx.commit().await?;
             return Ok(Submitted {
                 job_id,
                 created: false,
-                videos_added: 0,
-                videos_known: 0,
+                videos_added: added,
+                videos_known: videos.len() as u64 - added,
             });
         };
         let added = crate::postgres::insert_videos(&mut tx, job_id, videos).await?;

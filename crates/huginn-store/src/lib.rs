@@ -88,6 +88,16 @@ pub enum StoreError {
     UnknownJob(i64),
     #[error("job {0} is cancelled: it takes no more videos")]
     JobCancelled(i64),
+    /// A submit repeated under an idempotency key whose job was submitted otherwise.
+    #[error(
+        "idempotency key {key:?} names job {job_id}, submitted with other settings ({differences}): \
+         a repeat must send the same ones (another key makes another job)"
+    )]
+    KeyReused {
+        key: String,
+        job_id: i64,
+        differences: String,
+    },
     #[error("the coordinator needs Postgres (postgres://…); this store is {0}")]
     NeedsPostgres(&'static str),
     #[error("commit interrupted on purpose after writing {0} (test fault)")]

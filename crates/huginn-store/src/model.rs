@@ -445,9 +445,67 @@ impl VideoResults {
     }
 }
 
+/// "key A first, B second" for each setting whose values differ between two parameter sets
+/// (or configs), nested tables by dotted key (`refine.max_calls`; the mining config's own
+/// `mine.` prefix left off, so a setting reads as mine.toml writes it). Why here: `huginn
+/// mine` says how a stored video's settings differ from a run's, and the coordinator how a
+/// repeated submit's differ from its job's, in the same words.
+pub fn setting_differences(
+    first: &serde_json::Value,
+    second: &serde_json::Value,
+    (first_said, second_said): (&str, &str),
+) -> Vec<String> {
+    use std::collections::{BTreeMap, BTreeSet};
+    fn leaves(prefix: String, v: &serde_json::Value, out: &mut BTreeMap<String, serde_json::Value>) {
+        match v {
+            serde_json::Value::Object(m) => {
+                for (k, v) in m {
+                    let key = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    leaves(key, v, out);
+                }
+            }
+            other => {
+                out.insert(prefix, other.clone());
+            }
+        }
+    }
+    let (mut a, mut b) = (BTreeMap::new(), BTreeMap::new());
+    leaves(String::new(), first, &mut a);
+    leaves(String::new(), second, &mut b);
+    let none = serde_json::Value::Null;
+    let keys: BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    keys.into_iter()
+        .filter(|k| a.get(*k) != b.get(*k))
+        .map(|k| {
+            format!(
+                "{} {} {first_said}, {} {second_said}",
+                k.strip_prefix("mine.").unwrap_or(k),
+                a.get(k).unwrap_or(&none),
+                b.get(k).unwrap_or(&none)
+            )
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
-    use super::{redacted_source, same_source, shown_database_url};
+    use super::{redacted_source, same_source, setting_differences, shown_database_url};
+
+    #[test]
+    fn settings_differ_by_dotted_key_as_mine_toml_writes_them() {
+        let job = serde_json::json!({"mine": {"rate_fps": 1.0, "refine": {"max_calls": 4}}, "model": "sift"});
+        let here =
+            serde_json::json!({"mine": {"rate_fps": 2.0, "refine": {"max_calls": 4}}, "model": "sift", "extra": true});
+        assert_eq!(
+            setting_differences(&job, &here, ("in the job", "here")),
+            ["extra null in the job, true here", "rate_fps 1.0 in the job, 2.0 here"]
+        );
+        assert!(setting_differences(&job, &job, ("a", "b")).is_empty());
+    }
 
     #[test]
     fn a_database_url_is_shown_without_its_password() {

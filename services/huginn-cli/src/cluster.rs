@@ -132,25 +132,25 @@ pub fn submit(args: &SubmitArgs) -> anyhow::Result<()> {
             .map_err(|s| rpc("submit", s))?
             .into_inner();
         let (mut added, mut known) = (first.videos_added, first.videos_known);
-        if first.created {
-            for chunk in chunks {
-                let r = client
-                    .append_videos(pb::AppendVideosRequest {
-                        job_id: first.job_id,
-                        videos: chunk.to_vec(),
-                    })
-                    .await
-                    .map_err(|s| {
-                        let sent = format!(
-                            "adding videos to job {} (it holds the {added} sent before this part)",
-                            first.job_id
-                        );
-                        rpc(&sent, s)
-                    })?
-                    .into_inner();
-                added += r.videos_added;
-                known += r.videos_known;
-            }
+        // Also where the key named a job already: a repeat of a submit cut off part-way sends
+        // the rest, and the job takes only what it lacks.
+        for chunk in chunks {
+            let r = client
+                .append_videos(pb::AppendVideosRequest {
+                    job_id: first.job_id,
+                    videos: chunk.to_vec(),
+                })
+                .await
+                .map_err(|s| {
+                    let sent = format!(
+                        "adding videos to job {} (it holds the parts sent before this one)",
+                        first.job_id
+                    );
+                    rpc(&sent, s)
+                })?
+                .into_inner();
+            added += r.videos_added;
+            known += r.videos_known;
         }
         if args.json {
             println!(
@@ -171,11 +171,18 @@ pub fn submit(args: &SubmitArgs) -> anyhow::Result<()> {
                     String::new()
                 }
             );
-        } else {
+        } else if added == 0 {
             println!(
                 "job {} already exists for key {:?}: nothing new submitted",
                 first.job_id,
                 args.key.as_deref().unwrap_or_default()
+            );
+        } else {
+            println!(
+                "job {} already exists for key {:?}: {} it lacked added ({known} it or another job had)",
+                first.job_id,
+                args.key.as_deref().unwrap_or_default(),
+                videos(added)
             );
         }
         anyhow::Ok(first.job_id)

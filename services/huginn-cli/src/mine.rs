@@ -8,7 +8,6 @@ use clap::Args;
 use huginn_mine::{ConfigError, MineConfig, Mined, Miner, SearchMode};
 use huginn_store::{NewJob, NewVideo, Outcome, Store, VideoResults};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, Args)]
@@ -544,43 +543,9 @@ fn what_eval_reads(c: &MineConfig) -> serde_json::Value {
     })
 }
 
-/// "key stored when mined, given `now`" for each setting whose values differ, nested tables
-/// by dotted key (`refine.max_calls`).
+/// "key stored when mined, given `now`" for each setting whose values differ.
 fn differences(stored: &serde_json::Value, given: &serde_json::Value, now: &str) -> Vec<String> {
-    fn leaves(prefix: String, v: &serde_json::Value, out: &mut BTreeMap<String, serde_json::Value>) {
-        match v {
-            serde_json::Value::Object(m) => {
-                for (k, v) in m {
-                    let key = if prefix.is_empty() {
-                        k.clone()
-                    } else {
-                        format!("{prefix}.{k}")
-                    };
-                    leaves(key, v, out);
-                }
-            }
-            other => {
-                out.insert(prefix, other.clone());
-            }
-        }
-    }
-    let (mut a, mut b) = (BTreeMap::new(), BTreeMap::new());
-    leaves(String::new(), stored, &mut a);
-    leaves(String::new(), given, &mut b);
-    let none = serde_json::Value::Null;
-    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
-    keys.into_iter()
-        .filter(|k| a.get(*k) != b.get(*k))
-        .map(|k| {
-            format!(
-                "{} {} when mined, {} {now}",
-                // The config's own settings read as they are written in mine.toml.
-                k.strip_prefix("mine.").unwrap_or(k),
-                a.get(k).unwrap_or(&none),
-                b.get(k).unwrap_or(&none)
-            )
-        })
-        .collect()
+    huginn_store::setting_differences(stored, given, ("when mined", now))
 }
 
 pub fn format_report(evaluation: &Evaluation) -> String {

@@ -132,9 +132,23 @@ fn manifests_are_submitted_with_only_their_360_rows_and_the_job_can_be_followed(
     // The whole parameter set, flags applied, is the job's.
     assert_eq!(db.query("SELECT parameters->>'rate_fps' FROM parameter_sets"), "2.0");
 
-    // Repeating with the same key adds nothing.
-    let again = stdout(&huginn(&url, &["submit", csv.to_str().unwrap(), "--key", "first"]));
-    assert!(again.contains("already exists"), "{again}");
+    // Repeating with the same key and settings adds nothing; with other settings it is
+    // refused, naming them, since they would be dropped unseen.
+    let again = stdout(&huginn(
+        &url,
+        &["submit", csv.to_str().unwrap(), "--key", "first", "--rate", "2"],
+    ));
+    assert!(
+        again.contains("already exists") && again.contains("nothing new submitted"),
+        "{again}"
+    );
+    let changed = huginn(&url, &["submit", csv.to_str().unwrap(), "--key", "first"]);
+    assert!(!changed.status.success(), "{}", stdout(&changed));
+    let err = String::from_utf8_lossy(&changed.stderr);
+    assert!(
+        err.contains("idempotency key \"first\" names job") && err.contains("rate_fps 2.0 in the job, 1.0 here"),
+        "{err}"
+    );
     assert_eq!(db.query("SELECT count(*) FROM jobs"), "1");
 
     let job_id = db.query("SELECT id FROM jobs");

@@ -56,6 +56,7 @@ fn store_status(e: huginn_store::StoreError) -> Status {
     match e {
         E::UnknownJob(_) | E::UnknownVideo(_) | E::UnknownVideos(_) => Status::not_found(e.to_string()),
         E::JobCancelled(_) => Status::failed_precondition(e.to_string()),
+        E::KeyReused { .. } => Status::already_exists(e.to_string()),
         E::InvalidRow { .. } => Status::invalid_argument(e.to_string()),
         E::SourceConflict { .. } => Status::already_exists(e.to_string()),
         other => unavailable("the store", other),
@@ -544,7 +545,8 @@ impl pb::jobs_server::Jobs for Coordinator {
                 .await
                 .map_err(store_status)?;
             tracing::Span::current().record("job_id", s.job_id);
-            if s.created {
+            // A repeat that added videos (its first try was cut off) queues them too.
+            if s.created || s.videos_added > 0 {
                 self.restore_unfinished(Some(s.job_id)).await?;
             }
             tracing::info!(

@@ -637,23 +637,85 @@ async fn cancel_drops_queued_videos_and_stops_leased_ones() {
 }
 
 #[tokio::test]
-async fn a_repeated_submit_with_the_same_key_creates_nothing() {
+async fn a_repeated_submit_with_the_same_key_creates_no_job_and_adds_only_what_it_lacks() {
     let mut c = cluster().await;
     let first = c.submit("same-key", &["a", "b"]).await;
     assert!(first.created && first.videos_added == 2);
-    let again = c.submit("same-key", &["a", "b", "c"]).await;
+    // The same submit again adds nothing.
+    let again = c.submit("same-key", &["a", "b"]).await;
     assert_eq!(
-        (again.job_id, again.created, again.videos_added),
-        (first.job_id, false, 0)
+        (again.job_id, again.created, again.videos_added, again.videos_known),
+        (first.job_id, false, 0, 2)
+    );
+    // One with a video the job lacks (a submit cut off part-way, sent again) adds it.
+    let completed = c.submit("same-key", &["a", "b", "c"]).await;
+    assert_eq!(
+        (
+            completed.job_id,
+            completed.created,
+            completed.videos_added,
+            completed.videos_known
+        ),
+        (first.job_id, false, 1, 2)
     );
     assert_eq!(c.db.query("SELECT count(*) FROM jobs"), "1");
-    assert_eq!(c.db.query("SELECT count(*) FROM videos"), "2");
-    // Two leases, then nothing: the repeat queued nothing twice.
-    assert!(c.lease("w").await.is_some() && c.lease("w").await.is_some());
+    assert_eq!(c.db.query("SELECT video_count FROM jobs"), "3");
+    // Three leases, then nothing: the repeats queued a and b no second time, and c once.
+    let mut leased = Vec::new();
+    for _ in 0..3 {
+        leased.push(c.lease("w").await.expect("a lease").video_id);
+    }
+    leased.sort();
+    assert_eq!(leased, ["a", "b", "c"]);
     assert!(c.lease("w").await.is_none());
+    // Other settings under the same key are refused by name: they would be dropped unseen.
+    let e = c
+        .jobs
+        .submit(pb::SubmitRequest {
+            idempotency_key: "same-key".into(),
+            videos: vec![pb::VideoSpec {
+                id: "f".into(),
+                source_uri: "file:///videos/f.mp4".into(),
+                ..Default::default()
+            }],
+            parameters_json: r#"{"rate_fps": 2.0}"#.into(),
+            priority: 5,
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::AlreadyExists, "{}", e.message());
+    assert!(
+        e.message().contains(&format!("names job {}", first.job_id))
+            && e.message().contains("rate_fps 1.0 in the job, 2.0 here")
+            && e.message().contains("priority 0 in the job, 5 here"),
+        "{}",
+        e.message()
+    );
+    assert_eq!(c.db.query("SELECT count(*) FROM videos WHERE id = 'f'"), "0");
     // A new key with a known video: a new job, the known video left as it is.
     let other = c.submit("other", &["b", "d"]).await;
     assert_eq!((other.created, other.videos_added, other.videos_known), (true, 1, 1));
+    // A cancelled job's key takes nothing more.
+    c.jobs
+        .cancel(pb::CancelJobRequest { job_id: other.job_id })
+        .await
+        .unwrap();
+    let e = c
+        .jobs
+        .submit(pb::SubmitRequest {
+            idempotency_key: "other".into(),
+            videos: vec![pb::VideoSpec {
+                id: "e".into(),
+                source_uri: "file:///videos/e.mp4".into(),
+                ..Default::default()
+            }],
+            parameters_json: r#"{"rate_fps": 1.0}"#.into(),
+            priority: 0,
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::FailedPrecondition, "{}", e.message());
+    assert_eq!(c.db.query("SELECT count(*) FROM videos WHERE id = 'e'"), "0");
     c.stop().await;
 }
 
