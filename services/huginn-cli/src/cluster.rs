@@ -75,7 +75,13 @@ fn job_id(text: &str) -> Result<i64, String> {
 /// A failed RPC, said plainly: what was being done, then the status as
 /// [`huginn_service::status_line`] says it.
 fn rpc(what: &str, status: tonic::Status) -> anyhow::Error {
-    anyhow::anyhow!("{what}: {}", huginn_service::status_line(&status))
+    let said = huginn_service::status_line(&status);
+    // "job 7: job 7 does not exist" says the job twice.
+    if said.starts_with(&format!("{what} ")) {
+        anyhow::anyhow!("{said}")
+    } else {
+        anyhow::anyhow!("{what}: {said}")
+    }
 }
 
 #[derive(Debug, Args)]
@@ -86,7 +92,8 @@ pub struct SubmitArgs {
     pub sources: Vec<String>,
     #[command(flatten)]
     pub remote: Remote,
-    /// Makes the submit safe to repeat: the same key returns the first job, adding nothing.
+    /// Makes the submit safe to repeat: the same key returns the first job, adding only the
+    /// videos it lacks (a repeat with other settings or priority is refused).
     #[arg(long)]
     pub key: Option<String>,
     /// -100 (last) to 100 (first).

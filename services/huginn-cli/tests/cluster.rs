@@ -189,6 +189,7 @@ fn errors_name_what_is_wrong_and_store_nothing() {
     let out = huginn(&url, &["status", "42"]);
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
     assert!(!out.status.success() && err.contains("job 42 does not exist"), "{err}");
+    assert_eq!(err.matches("job 42").count(), 1, "{err}");
     let out = huginn("http://127.0.0.1:9", &["status", "1"]);
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
     assert!(
