@@ -581,16 +581,16 @@ impl Cluster {
     }
 
     /// Cancels a job: its queued and leased videos become cancelled, and leased ones get a
-    /// new epoch so that no commit of the old lease lands. Returns the videos that were
-    /// unfinished, or `None` for an unknown job.
+    /// new epoch so that no commit of their lease can land. Returns the videos cancelled, or
+    /// `None` for an unknown job. A job with none queued or leased (finished) is left as it
+    /// is: there is nothing to stop, and a cancelled job's dead videos could not be retried.
     pub async fn cancel_job(&self, job_id: i64) -> Result<Option<Vec<String>>, StoreError> {
         let mut tx = self.pool.begin().await?;
-        let found = sqlx::query("UPDATE jobs SET state = 'cancelled', updated_at = now() WHERE id = $1")
+        let job: Option<(String,)> = sqlx::query_as("SELECT state FROM jobs WHERE id = $1 FOR UPDATE")
             .bind(job_id)
-            .execute(&mut *tx)
-            .await?
-            .rows_affected();
-        if found == 0 {
+            .fetch_optional(&mut *tx)
+            .await?;
+        if job.is_none() {
             return Ok(None);
         }
         let rows: Vec<(String,)> = sqlx::query_as(
@@ -602,6 +602,14 @@ impl Cluster {
         .fetch_all(&mut *tx)
         .await?;
         let ids: Vec<String> = rows.into_iter().map(|(id,)| id).collect();
+        if ids.is_empty() {
+            tx.commit().await?;
+            return Ok(Some(ids));
+        }
+        sqlx::query("UPDATE jobs SET state = 'cancelled', updated_at = now() WHERE id = $1")
+            .bind(job_id)
+            .execute(&mut *tx)
+            .await?;
         sqlx::query(
             "UPDATE attempts SET outcome = 'lost', error = 'the job was cancelled', ended_at = now()
              WHERE video_id = ANY($1) AND outcome = 'running'",

@@ -633,6 +633,20 @@ async fn cancel_drops_queued_videos_and_stops_leased_ones() {
     assert_eq!(epoch, leased.epoch + 1);
     let e = c.jobs.cancel(pb::CancelJobRequest { job_id: 999 }).await.unwrap_err();
     assert_eq!(e.code(), tonic::Code::NotFound);
+    // A finished job has nothing to stop: it stays finished (and its dead videos retriable).
+    let finished = c.submit("done", &["d"]).await;
+    let a = c.lease("w3").await.unwrap();
+    c.complete(&a, "w3").await.unwrap();
+    let j = c
+        .jobs
+        .cancel(pb::CancelJobRequest {
+            job_id: finished.job_id,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(j.state, pb::JobState::Finished as i32);
+    assert_eq!(j.videos.unwrap().done, 1);
     c.stop().await;
 }
 
