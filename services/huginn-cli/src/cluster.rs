@@ -494,7 +494,24 @@ pub fn retry(args: &RetryArgs) -> anyhow::Result<()> {
             .await
             .map_err(|s| rpc("retry", s))?
             .into_inner();
-        println!("{} queued again", videos(r.requeued));
+        // Named videos that were not queued again are said to be, so that "0 videos" is not
+        // the whole answer to `retry done.mp4`.
+        let left: Vec<&str> = args
+            .videos
+            .iter()
+            .filter(|id| !r.requeued_ids.contains(id))
+            .map(String::as_str)
+            .collect();
+        if left.is_empty() {
+            println!("{} queued again", videos(r.requeued));
+        } else {
+            println!(
+                "{} queued again; left as {}, not dead or failed (or of a cancelled job): {}",
+                videos(r.requeued),
+                if left.len() == 1 { "it is" } else { "they are" },
+                left.join(", ")
+            );
+        }
         anyhow::Ok(())
     })?
 }

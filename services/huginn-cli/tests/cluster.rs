@@ -223,6 +223,12 @@ fn errors_name_what_is_wrong_and_store_nothing() {
     assert_eq!(db.query("SELECT count(*) FROM jobs"), "1");
     assert!(db.query("SELECT source_uri FROM videos").ends_with("/a/clip.mp4"));
     assert!(stdout(&huginn(&url, &["dead"])).contains("no dead or failed videos"));
+    // A named video that is neither dead nor failed is said to be left as it is.
+    let said = stdout(&huginn(&url, &["retry", "clip.mp4"]));
+    assert!(
+        said.contains("0 videos queued again; left as it is, not dead or failed (or of a cancelled job): clip.mp4"),
+        "{said}"
+    );
     let out = huginn(&url, &["retry"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("--job JOB, or --all"));
 }

@@ -733,6 +733,7 @@ impl pb::jobs_server::Jobs for Coordinator {
             self.inner.queue.restore(&entries).await.map_err(redis_status)?;
             Ok(Response::new(pb::RetryResponse {
                 requeued: entries.len() as u64,
+                requeued_ids: entries.iter().map(|e| e.video_id.clone()).collect(),
             }))
         })
         .await
