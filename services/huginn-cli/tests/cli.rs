@@ -182,30 +182,25 @@ fn synth_writes_a_video_and_its_truth() {
         text(&bad)
     );
     // Run again into the same folder, it writes over its own scene.
-    let again = huginn(&[
-        "synth",
-        "--out",
-        out_dir.to_str().unwrap(),
-        "--seconds",
-        "0.5",
-        "--width",
-        "256",
-    ]);
+    let half_second_into = |folder: &std::path::Path| {
+        huginn(&[
+            "synth",
+            "--out",
+            folder.to_str().unwrap(),
+            "--seconds",
+            "0.5",
+            "--width",
+            "256",
+        ])
+    };
+    let again = half_second_into(&out_dir);
     assert!(again.status.success(), "{}", text(&again));
     // But not over a video.mp4 or truth.json it did not write.
     let own = dir.path().join("own");
     std::fs::create_dir(&own).unwrap();
     for (name, other) in [("video.mp4", "truth.json"), ("truth.json", "video.mp4")] {
         std::fs::write(own.join(name), "someone's own file").unwrap();
-        let refused = huginn(&[
-            "synth",
-            "--out",
-            own.to_str().unwrap(),
-            "--seconds",
-            "0.5",
-            "--width",
-            "256",
-        ]);
+        let refused = half_second_into(&own);
         assert!(
             !refused.status.success()
                 && text(&refused).contains(&format!("holds a {name} that no earlier huginn synth wrote")),

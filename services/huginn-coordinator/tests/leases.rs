@@ -63,6 +63,17 @@ impl Cluster {
     }
 
     async fn submit_with(&mut self, key: &str, ids: &[&str], parameters_json: &str) -> pb::SubmitResponse {
+        self.try_submit(key, ids, parameters_json, 0).await.unwrap()
+    }
+
+    /// A submit of `file:///videos/ID.mp4` for each id, as the coordinator answers it.
+    async fn try_submit(
+        &mut self,
+        key: &str,
+        ids: &[&str],
+        parameters_json: &str,
+        priority: i32,
+    ) -> Result<pb::SubmitResponse, tonic::Status> {
         self.jobs
             .submit(pb::SubmitRequest {
                 idempotency_key: key.into(),
@@ -75,11 +86,10 @@ impl Cluster {
                     })
                     .collect(),
                 parameters_json: parameters_json.into(),
-                priority: 0,
+                priority,
             })
             .await
-            .unwrap()
-            .into_inner()
+            .map(tonic::Response::into_inner)
     }
 
     async fn lease(&mut self, worker: &str) -> Option<pb::Assignment> {
@@ -684,17 +694,7 @@ async fn a_repeated_submit_with_the_same_key_creates_no_job_and_adds_only_what_i
     assert!(c.lease("w").await.is_none());
     // Other settings under the same key are refused by name: they would be dropped unseen.
     let e = c
-        .jobs
-        .submit(pb::SubmitRequest {
-            idempotency_key: "same-key".into(),
-            videos: vec![pb::VideoSpec {
-                id: "f".into(),
-                source_uri: "file:///videos/f.mp4".into(),
-                ..Default::default()
-            }],
-            parameters_json: r#"{"rate_fps": 2.0}"#.into(),
-            priority: 5,
-        })
+        .try_submit("same-key", &["f"], r#"{"rate_fps": 2.0}"#, 5)
         .await
         .unwrap_err();
     assert_eq!(e.code(), tonic::Code::AlreadyExists, "{}", e.message());
@@ -715,17 +715,7 @@ async fn a_repeated_submit_with_the_same_key_creates_no_job_and_adds_only_what_i
         .await
         .unwrap();
     let e = c
-        .jobs
-        .submit(pb::SubmitRequest {
-            idempotency_key: "other".into(),
-            videos: vec![pb::VideoSpec {
-                id: "e".into(),
-                source_uri: "file:///videos/e.mp4".into(),
-                ..Default::default()
-            }],
-            parameters_json: r#"{"rate_fps": 1.0}"#.into(),
-            priority: 0,
-        })
+        .try_submit("other", &["e"], r#"{"rate_fps": 1.0}"#, 0)
         .await
         .unwrap_err();
     assert_eq!(e.code(), tonic::Code::FailedPrecondition, "{}", e.message());
