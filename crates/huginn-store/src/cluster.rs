@@ -581,9 +581,10 @@ impl Cluster {
     }
 
     /// Cancels a job: its queued and leased videos become cancelled, and leased ones get a
-    /// new epoch so that no commit of their lease can land. Returns the videos cancelled, or
-    /// `None` for an unknown job. A job with none queued or leased (finished) is left as it
-    /// is: there is nothing to stop, and a cancelled job's dead videos could not be retried.
+    /// new epoch so that no commit of their lease can land; a cancelled job's dead and failed
+    /// videos are never retried. Returns the videos cancelled, or `None` for an unknown job.
+    /// A job whose every video is done is left as it is: there is nothing to stop or keep
+    /// from a retry, and "cancelled" would misreport it.
     pub async fn cancel_job(&self, job_id: i64) -> Result<Option<Vec<String>>, StoreError> {
         let mut tx = self.pool.begin().await?;
         let job: Option<(String,)> = sqlx::query_as("SELECT state FROM jobs WHERE id = $1 FOR UPDATE")
@@ -602,7 +603,15 @@ impl Cluster {
         .fetch_all(&mut *tx)
         .await?;
         let ids: Vec<String> = rows.into_iter().map(|(id,)| id).collect();
-        if ids.is_empty() {
+        // Done, every one of them (no video is queued or leased now, after the update above,
+        // nor dead or failed): nothing to cancel.
+        let all_done: (bool,) = sqlx::query_as(
+            "SELECT NOT EXISTS (SELECT 1 FROM videos WHERE job_id = $1 AND state IN ('dead', 'failed', 'cancelled'))",
+        )
+        .bind(job_id)
+        .fetch_one(&mut *tx)
+        .await?;
+        if ids.is_empty() && all_done.0 {
             tx.commit().await?;
             return Ok(Some(ids));
         }

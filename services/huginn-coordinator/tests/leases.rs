@@ -657,6 +657,27 @@ async fn cancel_drops_queued_videos_and_stops_leased_ones() {
         .into_inner();
     assert_eq!(j.state, pb::JobState::Finished as i32);
     assert_eq!(j.videos.unwrap().done, 1);
+    // One with a video failed for good is cancelled, so that no retry takes that video up.
+    let failing = c.submit("failing", &["f"]).await;
+    let a = c.lease("w3").await.unwrap();
+    c.fail(&a, "w3", false, "not a video").await;
+    let j = c
+        .jobs
+        .cancel(pb::CancelJobRequest { job_id: failing.job_id })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(j.state, pb::JobState::Cancelled as i32);
+    let retried = c
+        .jobs
+        .retry(pb::RetryRequest {
+            video_ids: vec!["f".into()],
+            ..Default::default()
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(retried.requeued, 0);
     c.stop().await;
 }
 
