@@ -161,6 +161,17 @@ impl Cluster {
             .into_inner()
     }
 
+    async fn retry(&mut self, ids: &[&str]) -> pb::RetryResponse {
+        self.jobs
+            .retry(pb::RetryRequest {
+                video_ids: ids.iter().map(|id| (*id).to_owned()).collect(),
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner()
+    }
+
     async fn reap(&self) -> usize {
         self.coordinator().reap_once().await.unwrap()
     }
@@ -581,15 +592,7 @@ async fn a_video_dead_letters_after_its_attempts_crash_reclaims_included() {
         (tonic::Code::NotFound, "job 999 does not exist")
     );
     // A retry gives it a fresh set of attempts.
-    let retried = c
-        .jobs
-        .retry(pb::RetryRequest {
-            video_ids: vec!["poison".into()],
-            ..Default::default()
-        })
-        .await
-        .unwrap()
-        .into_inner();
+    let retried = c.retry(&["poison"]).await;
     assert_eq!(retried.requeued, 1);
     let again = c.lease("w6").await.unwrap();
     assert_eq!((again.video_id.as_str(), again.attempt, again.epoch), ("poison", 1, 4));
@@ -668,15 +671,7 @@ async fn cancel_drops_queued_videos_and_stops_leased_ones() {
         .unwrap()
         .into_inner();
     assert_eq!(j.state, pb::JobState::Cancelled as i32);
-    let retried = c
-        .jobs
-        .retry(pb::RetryRequest {
-            video_ids: vec!["f".into()],
-            ..Default::default()
-        })
-        .await
-        .unwrap()
-        .into_inner();
+    let retried = c.retry(&["f"]).await;
     assert_eq!(retried.requeued, 0);
     c.stop().await;
 }
