@@ -77,6 +77,13 @@ pub struct VideoEntry {
     pub frame_count: u64,
 }
 
+impl VideoEntry {
+    /// The video's length: its frames at its rate.
+    pub fn duration_s(&self) -> f64 {
+        self.frame_count as f64 / f64::from(self.fps.max(1))
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Truth {
     pub format: String,

@@ -405,10 +405,13 @@ pub struct Evaluation {
 
 /// How a truth file describes its video, for a message.
 fn described(video: &huginn_synth::truth::VideoEntry) -> String {
-    let seconds = video.frame_count as f64 / f64::from(video.fps.max(1));
     format!(
-        "a {}×{} video of {} frames at {} fps ({seconds:.2} s)",
-        video.width, video.height, video.frame_count, video.fps
+        "a {}×{} video of {} frames at {} fps ({:.2} s)",
+        video.width,
+        video.height,
+        video.frame_count,
+        video.fps,
+        video.duration_s()
     )
 }
 
@@ -428,8 +431,7 @@ fn truth_mismatch(
         return Some(format!("is {width}×{height}"));
     }
     // A container's duration may differ from frames ÷ rate by a frame's length.
-    let fps = f64::from(truth.fps.max(1));
-    let seconds = truth.frame_count as f64 / fps;
+    let (fps, seconds) = (f64::from(truth.fps.max(1)), truth.duration_s());
     if let Some(duration) = stored.duration_s
         && (duration - seconds).abs() > 1.5 / fps
     {

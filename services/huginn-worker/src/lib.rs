@@ -523,11 +523,11 @@ async fn attempt(
             );
         }
     };
-    // No check of `lost` here on purpose: the store's fence is the one that decides, and a
-    // refused commit is counted where operators look (videos.stale_commits).
     if let Some(warning) = &mined.summary.layout_warning {
         tracing::warn!(video_id = %a.video_id, "{warning}");
     }
+    // No check of `lost` here on purpose: the store's fence is the one that decides, and a
+    // refused commit is counted where operators look (videos.stale_commits).
     metrics::counter!("huginn_worker_pairs_kept_total").increment(mined.pairs.len() as u64);
     let results = huginn_store::VideoResults {
         parameter_set_id: a.parameter_set_id,
