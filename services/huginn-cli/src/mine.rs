@@ -205,7 +205,9 @@ fn refuse_shared_ids(videos: &[PathBuf]) -> anyhow::Result<Vec<(String, String)>
 /// Mines each video and commits it, one transaction a video. A video the database already
 /// holds as mined from the same file is skipped unless `replace`, so re-running a batch
 /// resumes it; one it holds from another file refuses the whole run before anything is
-/// mined. A video that fails to decode or mine is recorded as failed and the run goes on.
+/// mined. A video that fails to decode or mine is recorded as failed and the run goes on; one
+/// that cannot be opened at all is named before the database is opened, and a run none of
+/// whose videos can be opened opens none (a new SQLite file is not created).
 pub fn mine_videos(
     miner: &mut Miner,
     videos: &[PathBuf],
@@ -216,6 +218,26 @@ pub fn mine_videos(
     let config = miner.config().clone();
     let parameters = config.run_parameters(&miner.model_name());
     let sources = refuse_shared_ids(videos)?;
+    // Each video is opened (its container probed) before the database, so that a run none of
+    // whose videos can be read creates no database file and touches no stored one.
+    let mut failed = Vec::new();
+    let mut probed = Vec::with_capacity(videos.len());
+    for path in videos {
+        match huginn_media::VideoReader::open(path) {
+            Ok(reader) => probed.push(Some(reader.info().clone())),
+            Err(e) => {
+                failed.push(naming(path, e.to_string()));
+                probed.push(None);
+            }
+        }
+    }
+    if failed.len() == videos.len() {
+        return Ok(MineRun {
+            summary: String::new(),
+            failed,
+            videos: videos.len(),
+        });
+    }
     // Messages name the database without its password.
     let db_url = db;
     let db = huginn_store::shown_database_url(db_url);
@@ -227,7 +249,12 @@ pub fn mine_videos(
     // Every stored video is checked before the first is mined, so that a conflict changes
     // nothing.
     let mut already_mined = Vec::new();
-    for (path, (id, source)) in videos.iter().zip(&sources) {
+    for ((path, (id, source)), info) in videos.iter().zip(&sources).zip(&probed) {
+        if info.is_none() {
+            // Failed already, whatever the store holds of it.
+            already_mined.push(None);
+            continue;
+        }
         let stored = match block_on(store.video(id))? {
             Ok(record) => Some(record),
             Err(huginn_store::StoreError::UnknownVideo(_)) => None,
@@ -256,8 +283,8 @@ pub fn mine_videos(
         bars.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
     let mut lines = Vec::new();
-    let mut failed = Vec::new();
-    for ((path, (id, source)), stored_pairs) in videos.iter().zip(&sources).zip(already_mined) {
+    for (((path, (id, source)), stored_pairs), info) in videos.iter().zip(&sources).zip(already_mined).zip(probed) {
+        let Some(info) = info else { continue };
         if let Some((pairs, changed)) = stored_pairs {
             let settings = if changed.is_empty() {
                 String::new()
@@ -269,13 +296,6 @@ pub fn mine_videos(
             ));
             continue;
         }
-        let info = match huginn_media::VideoReader::open(path) {
-            Ok(reader) => reader.info().clone(),
-            Err(e) => {
-                failed.push(naming(path, e.to_string()));
-                continue;
-            }
-        };
         if let Some(warning) = info.panorama.stretched_warning() {
             // With the bars out of the way, which would draw over it (and whose println prints
             // nothing where stderr is not a terminal).
@@ -341,11 +361,24 @@ pub fn mine_videos(
             frame_pairs: mined.frame_pairs,
             summary,
         };
-        let receipt = block_on(async {
-            let receipt = store.commit(&lease, &results).await?;
-            store.finish_attempt(&lease, Outcome::Completed, None).await?;
-            anyhow::Ok(receipt)
-        })??;
+        let receipt = match block_on(store.commit(&lease, &results))? {
+            Ok(receipt) => receipt,
+            // Another `huginn mine` on the same database leased the video while this one
+            // mined it (two runs of one batch at once): the fence kept this run's rows out,
+            // and the other run's stand. The rest of this run's videos are still mined.
+            Err(huginn_store::StoreError::StaleEpoch { .. }) => {
+                failed.push(naming(
+                    path,
+                    format!(
+                        "another huginn mine took this video over in {db} while it was mined here; \
+                         this run's results were not written (the other run's are, once it finishes)"
+                    ),
+                ));
+                continue;
+            }
+            Err(e) => return Err(e).with_context(|| format!("storing video {id:?} in {db}")),
+        };
+        block_on(store.finish_attempt(&lease, Outcome::Completed, None))??;
         let replaced = if receipt.replaced_epoch.is_some() {
             " (replacing the results stored before)"
         } else {

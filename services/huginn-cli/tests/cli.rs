@@ -506,7 +506,8 @@ fn mine_then_eval_a_synthetic_video() {
         "{}",
         text(&warned)
     );
-    // A reader never creates a database: a mistyped path is named, and no file is left.
+    // A reader never creates a database: a mistyped path is named, and no file is left. Nor
+    // does `mine` where it has nothing to store.
     let absent = dir.path().join("absent.db");
     let absent_db = format!("sqlite:{}", absent.display());
     let empty = dir.path().join("empty.db");
@@ -601,6 +602,11 @@ fn mine_then_eval_a_synthetic_video() {
             vec!["mine", truth.to_str().unwrap(), "--db", db.as_str()],
             "truth.json: not a recognised video container",
         ),
+        // Nor does a run none of whose videos can be read (checked below).
+        (
+            vec!["mine", truth.to_str().unwrap(), "--db", absent_db.as_str()],
+            "truth.json: not a recognised video container",
+        ),
         // An id the database does not hold: it says which it does.
         (
             vec![
@@ -630,7 +636,7 @@ fn mine_then_eval_a_synthetic_video() {
         );
     }
 
-    assert!(!absent.exists(), "eval created {}", absent.display());
+    assert!(!absent.exists(), "eval or mine created {}", absent.display());
     // An I/O error is told once, not again as its own cause.
     for args in [
         vec!["mine", video.to_str().unwrap(), "--config", "/missing.toml"],
@@ -712,4 +718,106 @@ fn mine_then_eval_a_synthetic_video() {
         text(&out)
     );
     assert_eq!(pairs_now(), stored, "mining is deterministic");
+}
+
+/// The state and lease epoch of a video in a database, once it holds one.
+fn leased_epoch(db: &str, video: &str) -> Option<(String, i64)> {
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    runtime.block_on(async {
+        let store = huginn_store::Store::open_existing(db).await.ok()?;
+        let record = store.video(video).await.ok()?;
+        Some((record.state, record.current_epoch))
+    })
+}
+
+/// Two runs of one batch at once on one database (a researcher who started it twice): the
+/// second takes the video over, the first's commit is fenced out and named as such, and the
+/// first run goes on with its other videos rather than stopping.
+#[test]
+fn a_video_another_run_took_over_is_named_and_the_run_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let synth = |name: &str, seconds: &str| {
+        let scene = dir.path().join(name);
+        let out = huginn(&[
+            "synth",
+            "--out",
+            scene.to_str().unwrap(),
+            "--scene",
+            "street",
+            "--seconds",
+            seconds,
+            "--fps",
+            "4",
+            "--width",
+            "1024",
+        ]);
+        assert!(out.status.success(), "{}", text(&out));
+        scene.join("video.mp4")
+    };
+    let contested = synth("contested", "6");
+    let other = dir.path().join("other.mp4");
+    std::fs::copy(synth("other", "2"), &other).unwrap();
+    let db = format!("sqlite:{}", dir.path().join("h.db").display());
+    let config = dir.path().join("small.toml");
+    std::fs::write(&config, "size_px = 256\n[refine]\nmax_calls = 1\n").unwrap();
+    let run = |videos: &[&std::path::Path], rate: &str| {
+        let mut args = vec![
+            "mine",
+            "--db",
+            db.as_str(),
+            "--config",
+            config.to_str().unwrap(),
+            "--rate",
+            rate,
+        ];
+        args.extend(videos.iter().map(|v| v.to_str().unwrap()));
+        Command::new(env!("CARGO_BIN_EXE_huginn"))
+            .args(&args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("run huginn")
+    };
+    let wait_for = |epoch: i64| {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+        while leased_epoch(&db, "video.mp4") != Some(("leased".to_owned(), epoch)) {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "no lease {epoch} of video.mp4 in {db}"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+    };
+    // The first run samples 12 frames of the contested video, the second 6, so the second
+    // leases it long before the first can commit.
+    let first = run(&[&contested, &other], "2");
+    wait_for(1);
+    let second = run(&[&contested], "1");
+    wait_for(2);
+    let first = first.wait_with_output().unwrap();
+    let second = second.wait_with_output().unwrap();
+    assert!(second.status.success(), "{}", text(&second));
+    assert!(!first.status.success(), "{}", text(&first));
+    let said = String::from_utf8_lossy(&first.stderr);
+    assert!(
+        said.contains("1 of 2 videos failed")
+            && said.contains("contested/video.mp4: another huginn mine took this video over in sqlite:")
+            && said.contains("this run's results were not written"),
+        "{said}"
+    );
+    assert!(
+        String::from_utf8_lossy(&first.stdout).contains("other.mp4: "),
+        "{}",
+        text(&first)
+    );
+    // The second run's results are the contested video's, and the first run's other video
+    // is stored beside them.
+    assert_eq!(leased_epoch(&db, "video.mp4"), Some(("done".to_owned(), 2)));
+    assert_eq!(
+        leased_epoch(&db, "other.mp4").map(|(state, _)| state),
+        Some("done".to_owned())
+    );
 }
