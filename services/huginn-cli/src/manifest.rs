@@ -268,7 +268,11 @@ fn read_csv(path: &Path) -> anyhow::Result<Vec<serde_json::Map<String, serde_jso
 
 fn read_jsonl(path: &Path) -> anyhow::Result<Vec<serde_json::Map<String, serde_json::Value>>> {
     let text = std::fs::read_to_string(path)?;
-    text.lines()
+    // A byte-order mark, as some Windows tools write at the start of UTF-8 text, is not part of
+    // the first row (the csv crate drops one itself).
+    text.strip_prefix('\u{feff}')
+        .unwrap_or(&text)
+        .lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
         .map(|(i, line)| match serde_json::from_str(line) {
@@ -340,6 +344,24 @@ mod tests {
             ["video_id", "width", "height"].iter().all(|c| said.contains(c)),
             "{said}"
         );
+    }
+
+    #[test]
+    fn manifests_saved_by_windows_tools_read_as_any_other() {
+        // A UTF-8 byte-order mark and CRLF line ends, as Excel and PowerShell write them.
+        let dir = tempfile::tempdir().unwrap();
+        let csv = dir.path().join("videos.csv");
+        std::fs::write(&csv, "\u{feff}id,width,height\r\nabcdefghijk,3840,1920\r\n").unwrap();
+        let jsonl = dir.path().join("videos.jsonl");
+        std::fs::write(
+            &jsonl,
+            "\u{feff}{\"id\": \"bcdefghijkl\", \"width\": 3840, \"height\": 1920}\r\n\r\n",
+        )
+        .unwrap();
+        let read = gather(&[csv.display().to_string(), jsonl.display().to_string()]).unwrap();
+        let ids: Vec<_> = read.videos.iter().map(|v| v.source_uri.as_str()).collect();
+        assert_eq!(ids, ["youtube:abcdefghijk", "youtube:bcdefghijkl"]);
+        assert_eq!(read.videos[0].width, Some(3840));
     }
 
     #[test]
