@@ -508,7 +508,17 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<Evaluation> {
     })??;
     let (record, pairs, frame_pairs, summary, times, parameters) = stored;
     if times.is_empty() {
-        bail!("{db}: video {id} has no mined frames (run huginn mine first)");
+        // A video stored without results is one whose mining was stopped or failed.
+        match (record.state.as_str(), &record.last_error) {
+            ("failed" | "dead", Some(error)) => {
+                bail!("{db}: video {id} has no results: its mining failed ({error})")
+            }
+            ("queued" | "leased", _) => bail!(
+                "{db}: video {id} has no results yet: its mining did not finish (a run was stopped, \
+                 or is still going); huginn mine it again"
+            ),
+            _ => bail!("{db}: video {id} has no mined frames (run huginn mine first)"),
+        }
     }
     // The truth of another video by the same file name would be read without a word (each
     // mined time takes the truth's nearest frame).

@@ -733,70 +733,68 @@ fn leased_epoch(db: &str, video: &str) -> Option<(String, i64)> {
     })
 }
 
+/// Waits until video.mp4 is leased at `epoch` in `db`: a run has started mining it.
+fn wait_for_lease(db: &str, epoch: i64) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    while leased_epoch(db, "video.mp4") != Some(("leased".to_owned(), epoch)) {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no lease {epoch} of video.mp4 in {db}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
+
+/// A synthetic street of `seconds` in `dir/name/video.mp4`, with its truth beside it.
+fn street(dir: &std::path::Path, name: &str, seconds: &str) -> std::path::PathBuf {
+    let scene = dir.join(name);
+    let out = huginn(&[
+        "synth",
+        "--out",
+        scene.to_str().unwrap(),
+        "--scene",
+        "street",
+        "--seconds",
+        seconds,
+        "--fps",
+        "4",
+        "--width",
+        "1024",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    scene.join("video.mp4")
+}
+
+/// `huginn mine` started in the background with small views and one refinement call a pair.
+fn spawn_mine(dir: &std::path::Path, db: &str, videos: &[&std::path::Path], rate: &str) -> std::process::Child {
+    let config = dir.join("small.toml");
+    std::fs::write(&config, "size_px = 256\n[refine]\nmax_calls = 1\n").unwrap();
+    let mut args = vec!["mine", "--db", db, "--config", config.to_str().unwrap(), "--rate", rate];
+    args.extend(videos.iter().map(|v| v.to_str().unwrap()));
+    Command::new(env!("CARGO_BIN_EXE_huginn"))
+        .args(&args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("run huginn")
+}
+
 /// Two runs of one batch at once on one database (a researcher who started it twice): the
 /// second takes the video over, the first's commit is fenced out and named as such, and the
 /// first run goes on with its other videos rather than stopping.
 #[test]
 fn a_video_another_run_took_over_is_named_and_the_run_goes_on() {
     let dir = tempfile::tempdir().unwrap();
-    let synth = |name: &str, seconds: &str| {
-        let scene = dir.path().join(name);
-        let out = huginn(&[
-            "synth",
-            "--out",
-            scene.to_str().unwrap(),
-            "--scene",
-            "street",
-            "--seconds",
-            seconds,
-            "--fps",
-            "4",
-            "--width",
-            "1024",
-        ]);
-        assert!(out.status.success(), "{}", text(&out));
-        scene.join("video.mp4")
-    };
-    let contested = synth("contested", "6");
+    let contested = street(dir.path(), "contested", "6");
     let other = dir.path().join("other.mp4");
-    std::fs::copy(synth("other", "2"), &other).unwrap();
+    std::fs::copy(street(dir.path(), "other", "2"), &other).unwrap();
     let db = format!("sqlite:{}", dir.path().join("h.db").display());
-    let config = dir.path().join("small.toml");
-    std::fs::write(&config, "size_px = 256\n[refine]\nmax_calls = 1\n").unwrap();
-    let run = |videos: &[&std::path::Path], rate: &str| {
-        let mut args = vec![
-            "mine",
-            "--db",
-            db.as_str(),
-            "--config",
-            config.to_str().unwrap(),
-            "--rate",
-            rate,
-        ];
-        args.extend(videos.iter().map(|v| v.to_str().unwrap()));
-        Command::new(env!("CARGO_BIN_EXE_huginn"))
-            .args(&args)
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .expect("run huginn")
-    };
-    let wait_for = |epoch: i64| {
-        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
-        while leased_epoch(&db, "video.mp4") != Some(("leased".to_owned(), epoch)) {
-            assert!(
-                std::time::Instant::now() < deadline,
-                "no lease {epoch} of video.mp4 in {db}"
-            );
-            std::thread::sleep(std::time::Duration::from_millis(50));
-        }
-    };
     // The first run samples 12 frames of the contested video, the second 6, so the second
     // leases it long before the first can commit.
-    let first = run(&[&contested, &other], "2");
-    wait_for(1);
-    let second = run(&[&contested], "1");
-    wait_for(2);
+    let first = spawn_mine(dir.path(), &db, &[&contested, &other], "2");
+    wait_for_lease(&db, 1);
+    let second = spawn_mine(dir.path(), &db, &[&contested], "1");
+    wait_for_lease(&db, 2);
     let first = first.wait_with_output().unwrap();
     let second = second.wait_with_output().unwrap();
     assert!(second.status.success(), "{}", text(&second));
@@ -820,4 +818,31 @@ fn a_video_another_run_took_over_is_named_and_the_run_goes_on() {
         leased_epoch(&db, "other.mp4").map(|(state, _)| state),
         Some("done".to_owned())
     );
+}
+
+/// A run killed part-way leaves its video leased with nothing stored: eval says the mining
+/// did not finish (not "run huginn mine first"), and the next run takes it over and finishes.
+#[test]
+fn a_run_stopped_part_way_is_told_apart_and_resumed() {
+    let dir = tempfile::tempdir().unwrap();
+    let video = street(dir.path(), "scene", "4");
+    let truth = video.with_file_name("truth.json");
+    let db = format!("sqlite:{}", dir.path().join("h.db").display());
+    let mut stopped = spawn_mine(dir.path(), &db, &[&video], "1");
+    wait_for_lease(&db, 1);
+    stopped.kill().unwrap();
+    stopped.wait().unwrap();
+    let eval = || huginn(&["eval", "--truth", truth.to_str().unwrap(), "--db", &db]);
+    let out = eval();
+    assert!(!out.status.success(), "{}", text(&out));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("video video.mp4 has no results yet: its mining did not finish"),
+        "{}",
+        text(&out)
+    );
+    let resumed = spawn_mine(dir.path(), &db, &[&video], "1").wait_with_output().unwrap();
+    assert!(resumed.status.success(), "{}", text(&resumed));
+    assert_eq!(leased_epoch(&db, "video.mp4"), Some(("done".to_owned(), 2)));
+    let out = eval();
+    assert!(out.status.success(), "{}", text(&out));
 }
