@@ -356,23 +356,22 @@ fn pair_refuses_bad_requests_with_the_reason() {
 #[test]
 fn mine_then_eval_a_synthetic_video() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = dir.path().join("scene");
-    let out = huginn(&[
-        "synth",
-        "--out",
-        scene.to_str().unwrap(),
-        "--scene",
-        "street",
-        "--seconds",
-        "5",
-        "--fps",
-        "2",
-        "--width",
-        "1024",
-        "--seed",
-        "2",
-    ]);
-    assert!(out.status.success(), "{}", text(&out));
+    let video = synth_scene(
+        dir.path(),
+        "scene",
+        &[
+            "--scene",
+            "street",
+            "--seconds",
+            "5",
+            "--fps",
+            "2",
+            "--width",
+            "1024",
+            "--seed",
+            "2",
+        ],
+    );
     let config = dir.path().join("mine.toml");
     // Views and a window of its own, so that an eval that did not read them would count the
     // truth over other views and frame pairs than those mined.
@@ -382,7 +381,6 @@ fn mine_then_eval_a_synthetic_video() {
     )
     .unwrap();
     let db = format!("sqlite:{}", dir.path().join("m.db").display());
-    let video = scene.join("video.mp4");
     let mine_as_configured = || {
         huginn(&[
             "mine",
@@ -400,7 +398,7 @@ fn mine_then_eval_a_synthetic_video() {
         summary.contains("video.mp4: 5 frames") && summary.contains("pairs kept"),
         "{summary}"
     );
-    let truth = scene.join("truth.json");
+    let truth = video.with_file_name("truth.json");
     // Eval reads the views and window from the parameter set the video was mined with.
     let eval_with = |extra: &[&str]| {
         let mut args = vec!["eval", "--truth", truth.to_str().unwrap(), "--db", &db, "--json"];
@@ -436,19 +434,12 @@ fn mine_then_eval_a_synthetic_video() {
     // The truth of another video by the same file name is refused, not read as this one's:
     // one shorter (and smaller), and one of the same size but a second longer.
     let other_truth = |name: &str, seconds: &str, width: &str| {
-        let folder = dir.path().join(name);
-        let out = huginn(&[
-            "synth",
-            "--out",
-            folder.to_str().unwrap(),
-            "--seconds",
-            seconds,
-            "--fps",
-            "2",
-            "--width",
-            width,
-        ]);
-        assert!(out.status.success(), "{}", text(&out));
+        let other = synth_scene(
+            dir.path(),
+            name,
+            &["--seconds", seconds, "--fps", "2", "--width", width],
+        );
+        let folder = other.parent().unwrap();
         let refused = huginn(&[
             "eval",
             "--truth",
@@ -745,24 +736,33 @@ fn wait_for_lease(db: &str, epoch: i64) {
     }
 }
 
-/// A synthetic street of `seconds` in `dir/name/video.mp4`, with its truth beside it.
-fn street(dir: &std::path::Path, name: &str, seconds: &str) -> std::path::PathBuf {
+/// A synthetic scene rendered by `huginn synth ARGS` into `dir/name`: its video.mp4 (its
+/// truth.json beside it).
+fn synth_scene(dir: &std::path::Path, name: &str, args: &[&str]) -> std::path::PathBuf {
     let scene = dir.join(name);
-    let out = huginn(&[
-        "synth",
-        "--out",
-        scene.to_str().unwrap(),
-        "--scene",
-        "street",
-        "--seconds",
-        seconds,
-        "--fps",
-        "4",
-        "--width",
-        "1024",
-    ]);
+    let mut all = vec!["synth", "--out", scene.to_str().unwrap()];
+    all.extend(args);
+    let out = huginn(&all);
     assert!(out.status.success(), "{}", text(&out));
     scene.join("video.mp4")
+}
+
+/// A synthetic street of `seconds` at 4 fps in `dir/name/video.mp4`.
+fn street(dir: &std::path::Path, name: &str, seconds: &str) -> std::path::PathBuf {
+    synth_scene(
+        dir,
+        name,
+        &[
+            "--scene",
+            "street",
+            "--seconds",
+            seconds,
+            "--fps",
+            "4",
+            "--width",
+            "1024",
+        ],
+    )
 }
 
 /// `huginn mine` started in the background with small views and one refinement call a pair.
