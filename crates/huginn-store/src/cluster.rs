@@ -376,22 +376,39 @@ impl Cluster {
         videos: &[NewVideo],
     ) -> Result<Submitted, StoreError> {
         let mut tx = self.pool.begin().await?;
-        let inserted: Option<(i64,)> = sqlx::query_as(
-            "INSERT INTO jobs (idempotency_key, parameter_set_id, priority) VALUES ($1, $2, $3)
-             ON CONFLICT (idempotency_key) DO NOTHING RETURNING id",
-        )
-        .bind(idempotency_key)
-        .bind(parameter_set_id)
-        .bind(priority)
-        .fetch_optional(&mut *tx)
-        .await?;
+        const KEYED_JOB: &str =
+            "SELECT id, parameter_set_id, priority, state FROM jobs WHERE idempotency_key = $1 FOR UPDATE";
+        // A repeat is looked up before any insert: an insert that meets the key draws a job id
+        // from the sequence all the same, and the next new job's id would skip it.
+        let repeated: Option<(i64, i64, i32, String)> = match idempotency_key {
+            Some(key) => sqlx::query_as(KEYED_JOB).bind(key).fetch_optional(&mut *tx).await?,
+            None => None,
+        };
+        let inserted: Option<(i64,)> = match repeated {
+            Some(_) => None,
+            None => {
+                sqlx::query_as(
+                    "INSERT INTO jobs (idempotency_key, parameter_set_id, priority) VALUES ($1, $2, $3)
+                     ON CONFLICT (idempotency_key) DO NOTHING RETURNING id",
+                )
+                .bind(idempotency_key)
+                .bind(parameter_set_id)
+                .bind(priority)
+                .fetch_optional(&mut *tx)
+                .await?
+            }
+        };
         let Some((job_id,)) = inserted else {
-            let (job_id, stored_set, stored_priority, state): (i64, i64, i32, String) = sqlx::query_as(
-                "SELECT id, parameter_set_id, priority, state FROM jobs WHERE idempotency_key = $1 FOR UPDATE",
-            )
-            .bind(idempotency_key)
-            .fetch_one(&mut *tx)
-            .await?;
+            let (job_id, stored_set, stored_priority, state) = match repeated {
+                Some(job) => job,
+                // A submit under the same key committed between the lookup and the insert.
+                None => {
+                    sqlx::query_as(KEYED_JOB)
+                        .bind(idempotency_key)
+                        .fetch_one(&mut *tx)
+                        .await?
+                }
+            };
             let mut differences = Vec::new();
             if stored_set != parameter_set_id {
                 let sets: Vec<(i64, String)> =

@@ -722,9 +722,11 @@ async fn a_repeated_submit_with_the_same_key_creates_no_job_and_adds_only_what_i
         e.message()
     );
     assert_eq!(c.db.query("SELECT count(*) FROM videos WHERE id = 'f'"), "0");
-    // A new key with a known video: a new job, the known video left as it is.
+    // A new key with a known video: a new job, the known video left as it is. Its id is the
+    // next: the repeats and the refused one drew none.
     let other = c.submit("other", &["b", "d"]).await;
     assert_eq!((other.created, other.videos_added, other.videos_known), (true, 1, 1));
+    assert_eq!(other.job_id, first.job_id + 1);
     // A cancelled job's key takes nothing more.
     c.jobs
         .cancel(pb::CancelJobRequest { job_id: other.job_id })
