@@ -427,7 +427,14 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
     let mut miner = huginn_mine::Miner::new(mine_config)?;
     // The demo owns its database: running it again (another scene or seed, written to the
     // same place) replaces what it stored before.
-    let run = mine::mine_videos(&mut miner, std::slice::from_ref(&video), &db, true, false)?;
+    let run = mine::mine_videos(
+        &mut miner,
+        std::slice::from_ref(&video),
+        &db,
+        true,
+        false,
+        &std::sync::atomic::AtomicBool::new(false),
+    )?;
     for line in run.summary.lines() {
         println!("   {line}");
     }

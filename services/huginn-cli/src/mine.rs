@@ -5,10 +5,11 @@
 use crate::block_on;
 use anyhow::{Context, bail};
 use clap::Args;
-use huginn_mine::{ConfigError, MineConfig, Mined, Miner, SearchMode};
+use huginn_mine::{ConfigError, MineConfig, MineError, Mined, Miner, SearchMode};
 use huginn_store::{NewJob, NewVideo, Outcome, Store, VideoResults};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 #[derive(Debug, Args)]
 pub struct MineArgs {
@@ -137,11 +138,41 @@ pub fn mine(args: &MineArgs) -> anyhow::Result<()> {
         }
     }
     let mut miner = Miner::new(config.clone())?;
-    let run = mine_videos(&mut miner, &args.videos, &args.db, args.replace, true)?;
+    let run = mine_videos(&mut miner, &args.videos, &args.db, args.replace, true, stop_on_ctrl_c())?;
     if !run.summary.is_empty() {
         println!("{}", run.summary);
     }
     run.into_result()
+}
+
+/// Set by the first Ctrl-C of the process: a `huginn mine` run stops the video it is mining
+/// within one batch of model calls and hands its lease back, so that what it stored stays
+/// stored and the same command run again resumes. A second Ctrl-C quits at once.
+fn stop_on_ctrl_c() -> &'static AtomicBool {
+    static STOP: AtomicBool = AtomicBool::new(false);
+    static WATCHING: std::sync::Once = std::sync::Once::new();
+    WATCHING.call_once(|| {
+        let Ok(runtime) = tokio::runtime::Builder::new_current_thread().enable_all().build() else {
+            return; // Ctrl-C then ends the process at once, as it would without this.
+        };
+        // Registered here, before the run starts, not when a thread gets round to it.
+        let interrupts = {
+            let _inside = runtime.enter();
+            tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())
+        };
+        let Ok(mut interrupts) = interrupts else { return };
+        std::thread::spawn(move || {
+            runtime.block_on(async {
+                if interrupts.recv().await.is_some() {
+                    STOP.store(true, Ordering::SeqCst);
+                    eprintln!("\nhuginn: stopping after the current batch of model calls (Ctrl-C again quits at once)");
+                    interrupts.recv().await;
+                    std::process::exit(130);
+                }
+            })
+        });
+    });
+    &STOP
 }
 
 /// What [`mine_videos`] did: a printable summary, and the videos that failed.
@@ -151,20 +182,49 @@ pub struct MineRun {
     /// "PATH: why", one per video that could not be mined; the others are stored.
     pub failed: Vec<String>,
     pub videos: usize,
+    /// Where a stop (Ctrl-C) ended the run before its last video.
+    pub stopped: Option<Stopped>,
+}
+
+/// Where a run was stopped: the video it was mining (not stored, its lease handed back), and
+/// how many after it it did not start.
+#[derive(Debug)]
+pub struct Stopped {
+    pub mining: Option<String>,
+    pub not_started: usize,
 }
 
 impl MineRun {
-    /// An error naming every video that failed, if any did.
+    /// An error naming every video that failed, if any did, and where the run was stopped.
     pub fn into_result(self) -> anyhow::Result<()> {
-        if self.failed.is_empty() {
+        let mut lines = self.failed.clone();
+        if let Some(stopped) = &self.stopped {
+            let mut left = Vec::new();
+            if let Some(id) = &stopped.mining {
+                left.push(format!("{id} was being mined and is not stored"));
+            }
+            if stopped.not_started > 0 {
+                left.push(format!("{} more not started", stopped.not_started));
+            }
+            let line = format!(
+                "stopped (Ctrl-C): {}; the same command again resumes (stored videos are skipped)",
+                left.join(", ")
+            );
+            if self.failed.is_empty() {
+                bail!("{line}");
+            }
+            lines.push(line);
+        }
+        if lines.is_empty() {
             return Ok(());
         }
         let head = match (self.failed.len(), self.videos) {
             (1, 1) => "the video failed".to_owned(),
             (f, n) if f == n => format!("all {n} videos failed"),
+            (f, n) if self.stopped.is_some() => format!("{f} of {n} videos failed"),
             (f, n) => format!("{f} of {n} videos failed (the others are stored)"),
         };
-        bail!("{head}:\n  {}", self.failed.join("\n  "))
+        bail!("{head}:\n  {}", lines.join("\n  "))
     }
 }
 
@@ -214,6 +274,7 @@ pub fn mine_videos(
     db: &str,
     replace: bool,
     show_progress: bool,
+    stop: &AtomicBool,
 ) -> anyhow::Result<MineRun> {
     let config = miner.config().clone();
     let parameters = config.run_parameters(&miner.model_name());
@@ -236,6 +297,7 @@ pub fn mine_videos(
             summary: String::new(),
             failed,
             videos: videos.len(),
+            stopped: None,
         });
     }
     // Messages name the database without its password.
@@ -283,7 +345,16 @@ pub fn mine_videos(
         bars.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
     let mut lines = Vec::new();
-    for (((path, (id, source)), stored_pairs), info) in videos.iter().zip(&sources).zip(already_mined).zip(probed) {
+    let mut stopped = None;
+    let queue = videos.iter().zip(&sources).zip(already_mined).zip(probed);
+    for (index, (((path, (id, source)), stored_pairs), info)) in queue.enumerate() {
+        if stop.load(Ordering::SeqCst) {
+            stopped = Some(Stopped {
+                mining: None,
+                not_started: videos.len() - index,
+            });
+            break;
+        }
         let Some(info) = info else { continue };
         if let Some((pairs, changed)) = stored_pairs {
             let settings = if changed.is_empty() {
@@ -338,12 +409,23 @@ pub fn mine_videos(
                 .await?;
             anyhow::Ok(store.lease(id, "huginn-mine").await?)
         })??;
-        let result = miner.mine(path, |p| {
+        let progress = |p: &huginn_mine::Progress| {
             bar.set_position(p.frames_decoded as u64);
             bar.set_message(format!("{} pairs evaluated, {} kept", p.pairs_evaluated, p.pairs_kept));
-        });
+        };
+        let result = miner.mine_until(path, progress, stop);
         let mined: Mined = match result {
             Ok(m) => m,
+            Err(MineError::Stopped) => {
+                // Handed back as a worker hands back a drained lease: queued, nothing stored.
+                block_on(store.finish_attempt(&lease, Outcome::Released, None))??;
+                bar.abandon_with_message("stopped");
+                stopped = Some(Stopped {
+                    mining: Some(id.clone()),
+                    not_started: videos.len() - index - 1,
+                });
+                break;
+            }
             Err(e) => {
                 let message = e.to_string();
                 block_on(store.finish_attempt(&lease, Outcome::Failed, Some(&message)))??;
@@ -394,6 +476,7 @@ pub fn mine_videos(
         summary: lines.join("\n"),
         failed,
         videos: videos.len(),
+        stopped,
     })
 }
 
