@@ -138,36 +138,52 @@ pub fn mine(args: &MineArgs) -> anyhow::Result<()> {
         }
     }
     let mut miner = Miner::new(config.clone())?;
-    let run = mine_videos(&mut miner, &args.videos, &args.db, args.replace, true, stop_on_ctrl_c())?;
+    let run = mine_videos(&mut miner, &args.videos, &args.db, args.replace, true, stop_on_signal())?;
     if !run.summary.is_empty() {
         println!("{}", run.summary);
     }
     run.into_result()
 }
 
-/// Set by the first Ctrl-C of the process: a `huginn mine` run stops the video it is mining
-/// within one batch of model calls and hands its lease back, so that what it stored stays
-/// stored and the same command run again resumes. A second Ctrl-C quits at once.
-fn stop_on_ctrl_c() -> &'static AtomicBool {
+/// The signal that stopped this process's run, named in its last line.
+static STOPPED_BY: std::sync::OnceLock<&'static str> = std::sync::OnceLock::new();
+
+/// Set by the first Ctrl-C (or SIGTERM, as a batch scheduler sends at a job's time limit) of
+/// the process: a `huginn mine` run stops the video it is mining within one batch of model
+/// calls and hands its lease back, so that what it stored stays stored and the same command
+/// run again resumes. A second signal quits at once.
+fn stop_on_signal() -> &'static AtomicBool {
+    use tokio::signal::unix::{SignalKind, signal};
     static STOP: AtomicBool = AtomicBool::new(false);
     static WATCHING: std::sync::Once = std::sync::Once::new();
     WATCHING.call_once(|| {
         let Ok(runtime) = tokio::runtime::Builder::new_current_thread().enable_all().build() else {
-            return; // Ctrl-C then ends the process at once, as it would without this.
+            return; // A signal then ends the process at once, as it would without this.
         };
         // Registered here, before the run starts, not when a thread gets round to it.
-        let interrupts = {
+        let handlers = {
             let _inside = runtime.enter();
-            tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())
+            signal(SignalKind::interrupt()).and_then(|i| Ok((i, signal(SignalKind::terminate())?)))
         };
-        let Ok(mut interrupts) = interrupts else { return };
+        let Ok((mut interrupts, mut terminations)) = handlers else {
+            return;
+        };
         std::thread::spawn(move || {
             runtime.block_on(async {
-                if interrupts.recv().await.is_some() {
+                for signals in 0.. {
+                    let got = tokio::select! {
+                        i = interrupts.recv() => i.map(|_| "Ctrl-C"),
+                        t = terminations.recv() => t.map(|_| "SIGTERM"),
+                    };
+                    let Some(name) = got else { return };
+                    if signals > 0 {
+                        std::process::exit(130);
+                    }
+                    let _ = STOPPED_BY.set(name);
                     STOP.store(true, Ordering::SeqCst);
-                    eprintln!("\nhuginn: stopping after the current batch of model calls (Ctrl-C again quits at once)");
-                    interrupts.recv().await;
-                    std::process::exit(130);
+                    eprintln!(
+                        "\nhuginn: {name}: stopping after the current batch of model calls (Ctrl-C again quits at once)"
+                    );
                 }
             })
         });
@@ -182,7 +198,7 @@ pub struct MineRun {
     /// "PATH: why", one per video that could not be mined; the others are stored.
     pub failed: Vec<String>,
     pub videos: usize,
-    /// Where a stop (Ctrl-C) ended the run before its last video.
+    /// Where a stop (Ctrl-C or SIGTERM) ended the run before its last video.
     pub stopped: Option<Stopped>,
 }
 
@@ -207,7 +223,8 @@ impl MineRun {
                 left.push(format!("{} more not started", stopped.not_started));
             }
             let line = format!(
-                "stopped (Ctrl-C): {}; the same command again resumes (stored videos are skipped)",
+                "stopped ({}): {}; the same command again resumes (stored videos are skipped)",
+                STOPPED_BY.get().unwrap_or(&"asked to stop"),
                 left.join(", ")
             );
             if self.failed.is_empty() {

@@ -847,37 +847,42 @@ fn a_run_stopped_part_way_is_told_apart_and_resumed() {
     assert!(out.status.success(), "{}", text(&out));
 }
 
-/// Ctrl-C stops a run within one batch of model calls: the video being mined is handed back
+/// Ctrl-C or SIGTERM stops a run within one batch of model calls: the video being mined is handed back
 /// (queued, its attempt released, nothing stored), the run says what it left undone, and the
 /// same command run again resumes it.
 #[test]
-fn ctrl_c_hands_the_video_back_and_the_same_command_resumes() {
+fn ctrl_c_or_sigterm_hands_the_video_back_and_the_same_command_resumes() {
     let dir = tempfile::tempdir().unwrap();
     let video = street(dir.path(), "scene", "4");
     let other = dir.path().join("other.mp4");
     std::fs::copy(street(dir.path(), "other", "2"), &other).unwrap();
     let db = format!("sqlite:{}", dir.path().join("h.db").display());
-    let run = spawn_mine(dir.path(), &db, &[&video, &other], "2");
-    wait_for_lease(&db, 1);
-    let interrupt = Command::new("kill")
-        .args(["-INT", &run.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(interrupt.success());
-    let out = run.wait_with_output().unwrap();
-    assert!(!out.status.success(), "{}", text(&out));
-    let said = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        said.contains("huginn: stopped (Ctrl-C): video.mp4 was being mined and is not stored, 1 more not started")
-            && said.contains("the same command again resumes"),
-        "{said}"
-    );
-    assert_eq!(leased_epoch(&db, "video.mp4"), Some(("queued".to_owned(), 1)));
-    assert_eq!(leased_epoch(&db, "other.mp4"), None);
+    // SIGTERM, as a batch scheduler sends at a job's time limit, stops it the same way.
+    for (round, (signal, name)) in [("-INT", "Ctrl-C"), ("-TERM", "SIGTERM")].into_iter().enumerate() {
+        let run = spawn_mine(dir.path(), &db, &[&video, &other], "2");
+        let epoch = round as i64 + 1;
+        wait_for_lease(&db, epoch);
+        let sent = Command::new("kill")
+            .args([signal, &run.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(sent.success());
+        let out = run.wait_with_output().unwrap();
+        assert!(!out.status.success(), "{}", text(&out));
+        let said = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            said.contains(&format!(
+                "huginn: stopped ({name}): video.mp4 was being mined and is not stored, 1 more not started"
+            )) && said.contains("the same command again resumes"),
+            "{said}"
+        );
+        assert_eq!(leased_epoch(&db, "video.mp4"), Some(("queued".to_owned(), epoch)));
+        assert_eq!(leased_epoch(&db, "other.mp4"), None);
+    }
     let resumed = spawn_mine(dir.path(), &db, &[&video, &other], "2")
         .wait_with_output()
         .unwrap();
     assert!(resumed.status.success(), "{}", text(&resumed));
-    assert_eq!(leased_epoch(&db, "video.mp4"), Some(("done".to_owned(), 2)));
+    assert_eq!(leased_epoch(&db, "video.mp4"), Some(("done".to_owned(), 3)));
     assert_eq!(leased_epoch(&db, "other.mp4"), Some(("done".to_owned(), 1)));
 }
