@@ -779,16 +779,22 @@ fn spawn_mine(dir: &std::path::Path, db: &str, videos: &[&std::path::Path], rate
         .expect("run huginn")
 }
 
+/// A batch of two streets, video.mp4 of `seconds` and other.mp4 of 2 s, and the SQLite
+/// database to mine them into.
+fn a_batch_of_two(dir: &std::path::Path, seconds: &str) -> (std::path::PathBuf, std::path::PathBuf, String) {
+    let video = street(dir, "scene", seconds);
+    let other = dir.join("other.mp4");
+    std::fs::copy(street(dir, "other", "2"), &other).unwrap();
+    (video, other, format!("sqlite:{}", dir.join("h.db").display()))
+}
+
 /// Two runs of one batch at once on one database (a researcher who started it twice): the
 /// second takes the video over, the first's commit is fenced out and named as such, and the
 /// first run goes on with its other videos rather than stopping.
 #[test]
 fn a_video_another_run_took_over_is_named_and_the_run_goes_on() {
     let dir = tempfile::tempdir().unwrap();
-    let contested = street(dir.path(), "contested", "6");
-    let other = dir.path().join("other.mp4");
-    std::fs::copy(street(dir.path(), "other", "2"), &other).unwrap();
-    let db = format!("sqlite:{}", dir.path().join("h.db").display());
+    let (contested, other, db) = a_batch_of_two(dir.path(), "6");
     // The first run samples 12 frames of the contested video, the second 6, so the second
     // leases it long before the first can commit.
     let first = spawn_mine(dir.path(), &db, &[&contested, &other], "2");
@@ -802,7 +808,7 @@ fn a_video_another_run_took_over_is_named_and_the_run_goes_on() {
     let said = String::from_utf8_lossy(&first.stderr);
     assert!(
         said.contains("1 of 2 videos failed")
-            && said.contains("contested/video.mp4: another huginn mine took this video over in sqlite:")
+            && said.contains("scene/video.mp4: another huginn mine took this video over in sqlite:")
             && said.contains("this run's results were not written"),
         "{said}"
     );
@@ -847,16 +853,13 @@ fn a_run_stopped_part_way_is_told_apart_and_resumed() {
     assert!(out.status.success(), "{}", text(&out));
 }
 
-/// Ctrl-C or SIGTERM stops a run within one batch of model calls: the video being mined is handed back
-/// (queued, its attempt released, nothing stored), the run says what it left undone, and the
-/// same command run again resumes it.
+/// Ctrl-C or SIGTERM stops a run within one batch of model calls: the video being mined is
+/// handed back (queued, its attempt released, nothing stored), the run says what it left
+/// undone, and the same command run again resumes it.
 #[test]
 fn ctrl_c_or_sigterm_hands_the_video_back_and_the_same_command_resumes() {
     let dir = tempfile::tempdir().unwrap();
-    let video = street(dir.path(), "scene", "4");
-    let other = dir.path().join("other.mp4");
-    std::fs::copy(street(dir.path(), "other", "2"), &other).unwrap();
-    let db = format!("sqlite:{}", dir.path().join("h.db").display());
+    let (video, other, db) = a_batch_of_two(dir.path(), "4");
     // SIGTERM, as a batch scheduler sends at a job's time limit, stops it the same way.
     for (round, (signal, name)) in [("-INT", "Ctrl-C"), ("-TERM", "SIGTERM")].into_iter().enumerate() {
         let run = spawn_mine(dir.path(), &db, &[&video, &other], "2");

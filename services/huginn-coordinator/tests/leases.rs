@@ -172,6 +172,19 @@ impl Cluster {
             .into_inner()
     }
 
+    /// A job as `Jobs.Get` reports it.
+    async fn job(&mut self, job_id: i64) -> pb::Job {
+        self.jobs.get(pb::GetJobRequest { job_id }).await.unwrap().into_inner()
+    }
+
+    /// `Jobs.Cancel`, as the coordinator answers it.
+    async fn cancel(&mut self, job_id: i64) -> Result<pb::Job, tonic::Status> {
+        self.jobs
+            .cancel(pb::CancelJobRequest { job_id })
+            .await
+            .map(tonic::Response::into_inner)
+    }
+
     async fn reap(&self) -> usize {
         self.coordinator().reap_once().await.unwrap()
     }
@@ -208,20 +221,10 @@ async fn a_lease_carries_the_video_its_epoch_and_the_job_parameters() {
         "1|leased"
     );
     assert_eq!(c.renew(&a, "w1", a.epoch).await, pb::RenewStatus::Ok);
-    let j = c
-        .jobs
-        .get(pb::GetJobRequest { job_id: job.job_id })
-        .await
-        .unwrap()
-        .into_inner();
+    let j = c.job(job.job_id).await;
     assert_eq!(j.in_flight.unwrap().pairs_evaluated, 30);
     c.complete(&a, "w1").await.unwrap();
-    let j = c
-        .jobs
-        .get(pb::GetJobRequest { job_id: job.job_id })
-        .await
-        .unwrap()
-        .into_inner();
+    let j = c.job(job.job_id).await;
     assert_eq!(j.state, pb::JobState::Finished as i32);
     assert_eq!(j.videos.unwrap().done, 1);
     assert_eq!(
@@ -618,12 +621,7 @@ async fn cancel_drops_queued_videos_and_stops_leased_ones() {
     let mut c = cluster().await;
     let job = c.submit("k", &["a", "b", "c"]).await;
     let leased = c.lease("w1").await.unwrap();
-    let j = c
-        .jobs
-        .cancel(pb::CancelJobRequest { job_id: job.job_id })
-        .await
-        .unwrap()
-        .into_inner();
+    let j = c.cancel(job.job_id).await.unwrap();
     assert_eq!(j.state, pb::JobState::Cancelled as i32);
     assert_eq!(j.videos.unwrap().cancelled, 3);
     assert!(
@@ -644,32 +642,20 @@ async fn cancel_drops_queued_videos_and_stops_leased_ones() {
         .parse()
         .unwrap();
     assert_eq!(epoch, leased.epoch + 1);
-    let e = c.jobs.cancel(pb::CancelJobRequest { job_id: 999 }).await.unwrap_err();
+    let e = c.cancel(999).await.unwrap_err();
     assert_eq!(e.code(), tonic::Code::NotFound);
     // A finished job has nothing to stop: it stays finished (and its dead videos retriable).
     let finished = c.submit("done", &["d"]).await;
     let a = c.lease("w3").await.unwrap();
     c.complete(&a, "w3").await.unwrap();
-    let j = c
-        .jobs
-        .cancel(pb::CancelJobRequest {
-            job_id: finished.job_id,
-        })
-        .await
-        .unwrap()
-        .into_inner();
+    let j = c.cancel(finished.job_id).await.unwrap();
     assert_eq!(j.state, pb::JobState::Finished as i32);
     assert_eq!(j.videos.unwrap().done, 1);
     // One with a video failed for good is cancelled, so that no retry takes that video up.
     let failing = c.submit("failing", &["f"]).await;
     let a = c.lease("w3").await.unwrap();
     c.fail(&a, "w3", false, "not a video").await;
-    let j = c
-        .jobs
-        .cancel(pb::CancelJobRequest { job_id: failing.job_id })
-        .await
-        .unwrap()
-        .into_inner();
+    let j = c.cancel(failing.job_id).await.unwrap();
     assert_eq!(j.state, pb::JobState::Cancelled as i32);
     let retried = c.retry(&["f"]).await;
     assert_eq!(retried.requeued, 0);
@@ -728,10 +714,7 @@ async fn a_repeated_submit_with_the_same_key_creates_no_job_and_adds_only_what_i
     assert_eq!((other.created, other.videos_added, other.videos_known), (true, 1, 1));
     assert_eq!(other.job_id, first.job_id + 1);
     // A cancelled job's key takes nothing more.
-    c.jobs
-        .cancel(pb::CancelJobRequest { job_id: other.job_id })
-        .await
-        .unwrap();
+    c.cancel(other.job_id).await.unwrap();
     let e = c
         .try_submit("other", &["e"], r#"{"rate_fps": 1.0}"#, 0)
         .await
