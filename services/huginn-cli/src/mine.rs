@@ -400,6 +400,18 @@ pub fn mine_videos(
                 .progress_chars("=> "),
         );
         bar.set_prefix(id.clone());
+        // Leased, with no run to end it: one killed outright, or one mining it now. Either
+        // way this run takes it over, and the other's commit, if it comes, is refused.
+        if let Ok(Ok(record)) = block_on(store.video(id))
+            && record.state == "leased"
+        {
+            bars.suspend(|| {
+                eprintln!(
+                    "warning: {id}: {db} holds it leased by a run that has not ended (one killed, or one still mining it); \
+                     mining it here takes it over"
+                )
+            });
+        }
         let lease = block_on(async {
             let job = store
                 .create_job(&NewJob {

@@ -804,6 +804,12 @@ fn a_video_another_run_took_over_is_named_and_the_run_goes_on() {
     let first = first.wait_with_output().unwrap();
     let second = second.wait_with_output().unwrap();
     assert!(second.status.success(), "{}", text(&second));
+    assert!(
+        String::from_utf8_lossy(&second.stderr).contains("warning: video.mp4: ")
+            && String::from_utf8_lossy(&second.stderr).contains("mining it here takes it over"),
+        "{}",
+        text(&second)
+    );
     assert!(!first.status.success(), "{}", text(&first));
     let said = String::from_utf8_lossy(&first.stderr);
     assert!(
@@ -848,6 +854,11 @@ fn a_run_stopped_part_way_is_told_apart_and_resumed() {
     );
     let resumed = spawn_mine(dir.path(), &db, &[&video], "1").wait_with_output().unwrap();
     assert!(resumed.status.success(), "{}", text(&resumed));
+    assert!(
+        String::from_utf8_lossy(&resumed.stderr).contains("leased by a run that has not ended"),
+        "{}",
+        text(&resumed)
+    );
     assert_eq!(leased_epoch(&db, "video.mp4"), Some(("done".to_owned(), 2)));
     let out = eval();
     assert!(out.status.success(), "{}", text(&out));
@@ -886,6 +897,12 @@ fn ctrl_c_or_sigterm_hands_the_video_back_and_the_same_command_resumes() {
         .wait_with_output()
         .unwrap();
     assert!(resumed.status.success(), "{}", text(&resumed));
+    // Handed back, not left leased: nothing to take over.
+    assert!(
+        !String::from_utf8_lossy(&resumed.stderr).contains("has not ended"),
+        "{}",
+        text(&resumed)
+    );
     assert_eq!(leased_epoch(&db, "video.mp4"), Some(("done".to_owned(), 3)));
     assert_eq!(leased_epoch(&db, "other.mp4"), Some(("done".to_owned(), 1)));
 }
