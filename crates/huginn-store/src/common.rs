@@ -261,7 +261,7 @@ macro_rules! dialect_neutral_queries {
         }
 
         pub(crate) async fn mined_video_ids(pool: &$pool, limit: i64) -> Result<Vec<String>, StoreError> {
-            let rows: Vec<(String,)> = sqlx::query_as("SELECT id FROM videos WHERE state = 'done' ORDER BY id LIMIT $1")
+            let rows: Vec<(String,)> = sqlx::query_as("SELECT id FROM videos WHERE committed_epoch IS NOT NULL ORDER BY id LIMIT $1")
                 .bind(limit)
                 .fetch_all(pool)
                 .await?;

@@ -636,8 +636,8 @@ impl Store {
         dispatch!(self, pool => backend::stored_frame_pairs(pool, video_id).await)
     }
 
-    /// The ids of up to `limit` mined videos (state `done`), in id order: what a reader that
-    /// was given an unknown id can offer instead.
+    /// The ids of up to `limit` videos with stored results (committed, whatever their state now),
+    /// in id order: what a reader that was given an unknown id can offer instead.
     pub async fn mined_video_ids(&self, limit: usize) -> Result<Vec<String>, StoreError> {
         let limit = i64::try_from(limit).unwrap_or(i64::MAX);
         dispatch!(self, pool => backend::mined_video_ids(pool, limit).await)

@@ -753,6 +753,30 @@ async fn the_analyst_views_answer_in_the_papers_terms(t: &TestStore) {
     assert_eq!(videos, vec![Some(1.0), Some(1.0), Some(2.0)]);
     let total_pairs = n("SELECT CAST(pairs AS DOUBLE PRECISION) FROM dataset_totals WHERE is_total").await;
     assert_eq!(total_pairs, vec![Some(14.0)]);
+    // A video mined again keeps its stored results until a commit replaces them, so the totals
+    // keep counting it while it is re-mined, after that run is stopped, and after it fails.
+    let again = s.lease("v1", "w").await.unwrap();
+    let totals = || async {
+        let videos = n("SELECT CAST(videos AS DOUBLE PRECISION) FROM dataset_totals WHERE is_total").await;
+        (
+            videos,
+            n("SELECT CAST(pairs AS DOUBLE PRECISION) FROM dataset_totals WHERE is_total").await,
+        )
+    };
+    assert_eq!(totals().await, (vec![Some(2.0)], vec![Some(14.0)]), "while leased");
+    s.finish_attempt(&again, Outcome::Released, None).await.unwrap();
+    assert_eq!(s.video("v1").await.unwrap().state, "queued");
+    assert_eq!(totals().await, (vec![Some(2.0)], vec![Some(14.0)]), "once released");
+    let again = s.lease("v1", "w").await.unwrap();
+    s.finish_attempt(&again, Outcome::Failed, Some("decoder crashed"))
+        .await
+        .unwrap();
+    assert_eq!(totals().await, (vec![Some(2.0)], vec![Some(14.0)]), "once failed");
+    // v2, never mined, is not counted, and the mined-video list names the two with results.
+    assert_eq!(
+        s.mined_video_ids(10).await.unwrap(),
+        vec!["v0".to_string(), "v1".to_string()]
+    );
 }
 
 /// The coordinator's batched statements (Postgres only): one statement ends some attempts
