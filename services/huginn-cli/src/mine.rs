@@ -145,6 +145,30 @@ pub fn mine(args: &MineArgs) -> anyhow::Result<()> {
     run.into_result()
 }
 
+/// The progress bars a `huginn mine` run is drawing now, if any: the signal thread prints its
+/// notice with them out of the way, as they would draw over it.
+static DRAWN_BARS: std::sync::Mutex<Option<MultiProgress>> = std::sync::Mutex::new(None);
+
+/// Registers a run's bars in [`DRAWN_BARS`] for as long as it lives.
+struct BarsDrawn;
+
+impl BarsDrawn {
+    fn register(bars: &MultiProgress) -> BarsDrawn {
+        if let Ok(mut drawn) = DRAWN_BARS.lock() {
+            *drawn = Some(bars.clone());
+        }
+        BarsDrawn
+    }
+}
+
+impl Drop for BarsDrawn {
+    fn drop(&mut self) {
+        if let Ok(mut drawn) = DRAWN_BARS.lock() {
+            *drawn = None;
+        }
+    }
+}
+
 /// The signal that stopped this process's run, named in its last line.
 static STOPPED_BY: std::sync::OnceLock<&'static str> = std::sync::OnceLock::new();
 
@@ -181,9 +205,15 @@ fn stop_on_signal() -> &'static AtomicBool {
                     }
                     let _ = STOPPED_BY.set(name);
                     STOP.store(true, Ordering::SeqCst);
-                    eprintln!(
-                        "\nhuginn: {name}: stopping after the current batch of model calls (Ctrl-C again quits at once)"
+                    let notice = format!(
+                        "huginn: {name}: stopping after the current batch of model calls (Ctrl-C again quits at once)"
                     );
+                    // Clone the bars out of the lock: suspend waits for a redraw in progress.
+                    let drawn = DRAWN_BARS.lock().ok().and_then(|bars| bars.clone());
+                    match drawn {
+                        Some(bars) => bars.suspend(|| eprintln!("{notice}")),
+                        None => eprintln!("\n{notice}"),
+                    }
                 }
             })
         });
@@ -207,7 +237,12 @@ pub struct MineRun {
 #[derive(Debug)]
 pub struct Stopped {
     pub mining: Option<String>,
+    /// Whether the video it was mining keeps results an earlier run stored (a `--replace` run).
+    pub mining_kept_earlier: bool,
     pub not_started: usize,
+    /// Whether the run was mining stored videos again (`--replace`): the same command then
+    /// starts over rather than resuming.
+    pub replacing: bool,
 }
 
 impl MineRun {
@@ -216,14 +251,23 @@ impl MineRun {
         let mut lines = self.failed.clone();
         if let Some(stopped) = &self.stopped {
             let mut left = Vec::new();
-            if let Some(id) = &stopped.mining {
-                left.push(format!("{id} was being mined and is not stored"));
+            match &stopped.mining {
+                Some(id) if stopped.mining_kept_earlier => {
+                    left.push(format!("{id} was being mined again and keeps its earlier results"))
+                }
+                Some(id) => left.push(format!("{id} was being mined and is not stored")),
+                None => {}
             }
             if stopped.not_started > 0 {
                 left.push(format!("{} more not started", stopped.not_started));
             }
+            let again = if stopped.replacing {
+                "the same command again starts over (--replace mines every video again)"
+            } else {
+                "the same command again resumes (stored videos are skipped)"
+            };
             let line = format!(
-                "stopped ({}): {}; the same command again resumes (stored videos are skipped)",
+                "stopped ({}): {}; {again}",
                 STOPPED_BY.get().unwrap_or(&"asked to stop"),
                 left.join(", ")
             );
@@ -361,6 +405,7 @@ pub fn mine_videos(
     if !show_progress {
         bars.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
+    let _drawn = BarsDrawn::register(&bars);
     let mut lines = Vec::new();
     let mut stopped = None;
     let queue = videos.iter().zip(&sources).zip(already_mined).zip(probed);
@@ -368,7 +413,9 @@ pub fn mine_videos(
         if stop.load(Ordering::SeqCst) {
             stopped = Some(Stopped {
                 mining: None,
+                mining_kept_earlier: false,
                 not_started: videos.len() - index,
+                replacing: replace,
             });
             break;
         }
@@ -449,9 +496,12 @@ pub fn mine_videos(
                 // Handed back as a worker hands back a drained lease: queued, nothing stored.
                 block_on(store.finish_attempt(&lease, Outcome::Released, None))??;
                 bar.abandon_with_message("stopped");
+                let kept = block_on(store.video(id))??.committed_epoch.is_some();
                 stopped = Some(Stopped {
                     mining: Some(id.clone()),
+                    mining_kept_earlier: kept,
                     not_started: videos.len() - index - 1,
+                    replacing: replace,
                 });
                 break;
             }

@@ -766,10 +766,11 @@ fn street(dir: &std::path::Path, name: &str, seconds: &str) -> std::path::PathBu
 }
 
 /// `huginn mine` started in the background with small views and one refinement call a pair.
-fn spawn_mine(dir: &std::path::Path, db: &str, videos: &[&std::path::Path], rate: &str) -> std::process::Child {
+fn spawn_mine(dir: &std::path::Path, db: &str, videos: &[&std::path::Path], flags: &[&str]) -> std::process::Child {
     let config = dir.join("small.toml");
     std::fs::write(&config, "size_px = 256\n[refine]\nmax_calls = 1\n").unwrap();
-    let mut args = vec!["mine", "--db", db, "--config", config.to_str().unwrap(), "--rate", rate];
+    let mut args = vec!["mine", "--db", db, "--config", config.to_str().unwrap()];
+    args.extend(flags);
     args.extend(videos.iter().map(|v| v.to_str().unwrap()));
     Command::new(env!("CARGO_BIN_EXE_huginn"))
         .args(&args)
@@ -797,9 +798,9 @@ fn a_video_another_run_took_over_is_named_and_the_run_goes_on() {
     let (contested, other, db) = a_batch_of_two(dir.path(), "6");
     // The first run samples 12 frames of the contested video, the second 6, so the second
     // leases it long before the first can commit.
-    let first = spawn_mine(dir.path(), &db, &[&contested, &other], "2");
+    let first = spawn_mine(dir.path(), &db, &[&contested, &other], &["--rate", "2"]);
     wait_for_lease(&db, 1);
-    let second = spawn_mine(dir.path(), &db, &[&contested], "1");
+    let second = spawn_mine(dir.path(), &db, &[&contested], &["--rate", "1"]);
     wait_for_lease(&db, 2);
     let first = first.wait_with_output().unwrap();
     let second = second.wait_with_output().unwrap();
@@ -840,7 +841,7 @@ fn a_run_stopped_part_way_is_told_apart_and_resumed() {
     let video = street(dir.path(), "scene", "4");
     let truth = video.with_file_name("truth.json");
     let db = format!("sqlite:{}", dir.path().join("h.db").display());
-    let mut stopped = spawn_mine(dir.path(), &db, &[&video], "1");
+    let mut stopped = spawn_mine(dir.path(), &db, &[&video], &["--rate", "1"]);
     wait_for_lease(&db, 1);
     stopped.kill().unwrap();
     stopped.wait().unwrap();
@@ -852,7 +853,9 @@ fn a_run_stopped_part_way_is_told_apart_and_resumed() {
         "{}",
         text(&out)
     );
-    let resumed = spawn_mine(dir.path(), &db, &[&video], "1").wait_with_output().unwrap();
+    let resumed = spawn_mine(dir.path(), &db, &[&video], &["--rate", "1"])
+        .wait_with_output()
+        .unwrap();
     assert!(resumed.status.success(), "{}", text(&resumed));
     assert!(
         String::from_utf8_lossy(&resumed.stderr).contains("leased by a run that has not ended"),
@@ -873,7 +876,7 @@ fn ctrl_c_or_sigterm_hands_the_video_back_and_the_same_command_resumes() {
     let (video, other, db) = a_batch_of_two(dir.path(), "4");
     // SIGTERM, as a batch scheduler sends at a job's time limit, stops it the same way.
     for (round, (signal, name)) in [("-INT", "Ctrl-C"), ("-TERM", "SIGTERM")].into_iter().enumerate() {
-        let run = spawn_mine(dir.path(), &db, &[&video, &other], "2");
+        let run = spawn_mine(dir.path(), &db, &[&video, &other], &["--rate", "2"]);
         let epoch = round as i64 + 1;
         wait_for_lease(&db, epoch);
         let sent = Command::new("kill")
@@ -890,10 +893,17 @@ fn ctrl_c_or_sigterm_hands_the_video_back_and_the_same_command_resumes() {
             )) && said.contains("the same command again resumes"),
             "{said}"
         );
+        // The notice the signal printed at once, with the bars out of its way.
+        assert!(
+            said.contains(&format!(
+                "huginn: {name}: stopping after the current batch of model calls"
+            )),
+            "{said}"
+        );
         assert_eq!(leased_epoch(&db, "video.mp4"), Some(("queued".to_owned(), epoch)));
         assert_eq!(leased_epoch(&db, "other.mp4"), None);
     }
-    let resumed = spawn_mine(dir.path(), &db, &[&video, &other], "2")
+    let resumed = spawn_mine(dir.path(), &db, &[&video, &other], &["--rate", "2"])
         .wait_with_output()
         .unwrap();
     assert!(resumed.status.success(), "{}", text(&resumed));
@@ -905,4 +915,35 @@ fn ctrl_c_or_sigterm_hands_the_video_back_and_the_same_command_resumes() {
     );
     assert_eq!(leased_epoch(&db, "video.mp4"), Some(("done".to_owned(), 3)));
     assert_eq!(leased_epoch(&db, "other.mp4"), Some(("done".to_owned(), 1)));
+    // A --replace run stopped part-way: the video it was mining again keeps its earlier
+    // results, and stays in the dataset's totals with them; the same command starts over.
+    let replacing = spawn_mine(dir.path(), &db, &[&video, &other], &["--rate", "2", "--replace"]);
+    wait_for_lease(&db, 4);
+    let sent = Command::new("kill")
+        .args(["-INT", &replacing.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let out = replacing.wait_with_output().unwrap();
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains(
+            "huginn: stopped (Ctrl-C): video.mp4 was being mined again and keeps its earlier results, 1 more not started; \
+             the same command again starts over (--replace mines every video again)"
+        ),
+        "{}",
+        text(&out)
+    );
+    assert_eq!(leased_epoch(&db, "video.mp4"), Some(("queued".to_owned(), 4)));
+    let totals = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap()
+        .block_on(async {
+            let store = huginn_store::Store::open_existing(&db).await.unwrap();
+            store
+                .numbers_for_tests("SELECT CAST(videos AS DOUBLE PRECISION) FROM dataset_totals WHERE is_total")
+                .await
+                .unwrap()
+        });
+    assert_eq!(totals, vec![Some(2.0)]);
 }
