@@ -447,11 +447,13 @@ pub fn mine_videos(
                 .progress_chars("=> "),
         );
         bar.set_prefix(id.clone());
+        // Read just before the lease, which changes neither what it tells: how the last run
+        // left the video, and whether results stored before stand (a release keeps them).
+        let before_lease = block_on(store.video(id)).ok().and_then(Result::ok);
+        let had_results = before_lease.as_ref().is_some_and(|r| r.committed_epoch.is_some());
         // Leased, with no run to end it: one killed outright, or one mining it now. Either
         // way this run takes it over, and the other's commit, if it comes, is refused.
-        if let Ok(Ok(record)) = block_on(store.video(id))
-            && record.state == "leased"
-        {
+        if before_lease.is_some_and(|r| r.state == "leased") {
             bars.suspend(|| {
                 eprintln!(
                     "warning: {id}: {db} holds it leased by a run that has not ended (one killed, or one still mining it); \
@@ -496,10 +498,9 @@ pub fn mine_videos(
                 // Handed back as a worker hands back a drained lease: queued, nothing stored.
                 block_on(store.finish_attempt(&lease, Outcome::Released, None))??;
                 bar.abandon_with_message("stopped");
-                let kept = block_on(store.video(id))??.committed_epoch.is_some();
                 stopped = Some(Stopped {
                     mining: Some(id.clone()),
-                    mining_kept_earlier: kept,
+                    mining_kept_earlier: had_results,
                     not_started: videos.len() - index - 1,
                     replacing: replace,
                 });

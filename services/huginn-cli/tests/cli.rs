@@ -711,17 +711,31 @@ fn mine_then_eval_a_synthetic_video() {
     assert_eq!(pairs_now(), stored, "mining is deterministic");
 }
 
-/// The state and lease epoch of a video in a database, once it holds one.
-fn leased_epoch(db: &str, video: &str) -> Option<(String, i64)> {
-    let runtime = tokio::runtime::Builder::new_current_thread()
+/// Runs a store query from a plain test.
+fn block_on<F: std::future::Future>(f: F) -> F::Output {
+    tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
-        .unwrap();
-    runtime.block_on(async {
+        .unwrap()
+        .block_on(f)
+}
+
+/// The state and lease epoch of a video in a database, once it holds one.
+fn leased_epoch(db: &str, video: &str) -> Option<(String, i64)> {
+    block_on(async {
         let store = huginn_store::Store::open_existing(db).await.ok()?;
         let record = store.video(video).await.ok()?;
         Some((record.state, record.current_epoch))
     })
+}
+
+/// Sends `signal` ("-INT", "-TERM") to a running huginn.
+fn send(signal: &str, run: &std::process::Child) {
+    let sent = Command::new("kill")
+        .args([signal, &run.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
 }
 
 /// Waits until video.mp4 is leased at `epoch` in `db`: a run has started mining it.
@@ -879,11 +893,7 @@ fn ctrl_c_or_sigterm_hands_the_video_back_and_the_same_command_resumes() {
         let run = spawn_mine(dir.path(), &db, &[&video, &other], &["--rate", "2"]);
         let epoch = round as i64 + 1;
         wait_for_lease(&db, epoch);
-        let sent = Command::new("kill")
-            .args([signal, &run.id().to_string()])
-            .status()
-            .unwrap();
-        assert!(sent.success());
+        send(signal, &run);
         let out = run.wait_with_output().unwrap();
         assert!(!out.status.success(), "{}", text(&out));
         let said = String::from_utf8_lossy(&out.stderr);
@@ -919,11 +929,7 @@ fn ctrl_c_or_sigterm_hands_the_video_back_and_the_same_command_resumes() {
     // results, and stays in the dataset's totals with them; the same command starts over.
     let replacing = spawn_mine(dir.path(), &db, &[&video, &other], &["--rate", "2", "--replace"]);
     wait_for_lease(&db, 4);
-    let sent = Command::new("kill")
-        .args(["-INT", &replacing.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(sent.success());
+    send("-INT", &replacing);
     let out = replacing.wait_with_output().unwrap();
     assert!(
         String::from_utf8_lossy(&out.stderr).contains(
@@ -934,16 +940,12 @@ fn ctrl_c_or_sigterm_hands_the_video_back_and_the_same_command_resumes() {
         text(&out)
     );
     assert_eq!(leased_epoch(&db, "video.mp4"), Some(("queued".to_owned(), 4)));
-    let totals = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap()
-        .block_on(async {
-            let store = huginn_store::Store::open_existing(&db).await.unwrap();
-            store
-                .numbers_for_tests("SELECT CAST(videos AS DOUBLE PRECISION) FROM dataset_totals WHERE is_total")
-                .await
-                .unwrap()
-        });
+    let totals = block_on(async {
+        let store = huginn_store::Store::open_existing(&db).await.unwrap();
+        store
+            .numbers_for_tests("SELECT CAST(videos AS DOUBLE PRECISION) FROM dataset_totals WHERE is_total")
+            .await
+            .unwrap()
+    });
     assert_eq!(totals, vec![Some(2.0)]);
 }
