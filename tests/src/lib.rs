@@ -100,6 +100,30 @@ pub fn free_port() -> u16 {
         .expect("a free port on 127.0.0.1")
 }
 
+/// A port on 127.0.0.1 where nothing listens for as long as this lives: bound but never
+/// listening, so a connection to it is refused, and no other process or test can take it.
+/// A port from [`free_port`] is only free when asked: a server another test starts in the
+/// meantime may be given it, and a test of "nothing listens there" would then reach it.
+pub struct ClosedPort {
+    pub port: u16,
+    _socket: socket2::Socket,
+}
+
+impl ClosedPort {
+    pub fn reserve() -> ClosedPort {
+        let socket = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::STREAM, None).expect("a TCP socket");
+        let any_port = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
+        socket.bind(&any_port.into()).expect("a port on 127.0.0.1");
+        let port = socket
+            .local_addr()
+            .ok()
+            .and_then(|a| a.as_socket())
+            .map(|a| a.port())
+            .expect("the bound port");
+        ClosedPort { port, _socket: socket }
+    }
+}
+
 /// A private Redis server on a free port, stopped when dropped: tests that flush or restart
 /// Redis cannot disturb each other or the machine's own Redis.
 pub struct RedisServer {

@@ -35,6 +35,14 @@ impl Quaternion {
         (self.w * self.w + self.x * self.x + self.y * self.y + self.z * self.z).sqrt()
     }
 
+    /// The rotation as a row-major 3×3 matrix (normalised first, so a stored quaternion a few
+    /// ulps off unit still gives a rotation).
+    pub fn rotation_matrix(&self) -> [[f64; 3]; 3] {
+        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(self.w, self.x, self.y, self.z));
+        let m = q.to_rotation_matrix();
+        std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
+    }
+
     /// The rotation's angle in degrees, 0 to 180.
     pub fn angle_deg(&self) -> f64 {
         (2.0 * self.w.abs().min(1.0).acos()).to_degrees()
@@ -52,5 +60,11 @@ mod tests {
         let q = Quaternion::from_rotation(&r);
         assert!((q.norm() - 1.0).abs() < 1e-12);
         assert!((q.angle_deg() - 0.7f64.to_degrees()).abs() < 1e-9);
+        let m = q.rotation_matrix();
+        for (row, expected) in m.iter().zip(r.matrix().row_iter()) {
+            for (value, e) in row.iter().zip(expected.iter()) {
+                assert!((value - e).abs() < 1e-12, "{m:?} against {r}");
+            }
+        }
     }
 }

@@ -323,11 +323,7 @@ impl Miner {
         let reader = VideoReader::open(video)?;
         let (pw, ph) = (reader.info().panorama.width, reader.info().panorama.height);
         let layout_warning = reader.info().panorama.stretched_warning();
-        let (ww, wh) = if pw > self.config.working_width {
-            (self.config.working_width, self.config.working_width / 2)
-        } else {
-            (pw, ph)
-        };
+        let (ww, wh) = working_size(pw, ph, self.config.working_width);
         let views_per_frame = self.specs.len() * if self.coarse.is_some() { 2 } else { 1 };
         let mut frames = Frames::new(self.config.window, views_per_frame, self.config.propagation.enabled)?;
         let mut frame_rows = Vec::new();
@@ -337,11 +333,7 @@ impl Miner {
         let mut counters = Progress::default();
         for (u, frame) in reader.sample(self.config.rate_fps)?.enumerate() {
             let frame = frame?;
-            let pano = if frame.image.dimensions() == (ww, wh) {
-                frame.image
-            } else {
-                image::imageops::resize(&frame.image, ww, wh, image::imageops::FilterType::Triangle)
-            };
+            let pano = working_panorama(frame.image, (ww, wh));
             signatures.push(search::column_signature(
                 pano.as_raw(),
                 ww as usize,
@@ -834,6 +826,27 @@ impl Miner {
             frame_pairs,
             summary,
         }
+    }
+}
+
+/// The size mining cuts views from: a panorama wider than `working_width` is scaled to
+/// `working_width` × `working_width / 2`, any other is used as it is.
+pub fn working_size(width: u32, height: u32, working_width: u32) -> (u32, u32) {
+    if width > working_width {
+        (working_width, working_width / 2)
+    } else {
+        (width, height)
+    }
+}
+
+/// A decoded panorama at the size mining cuts its views from (`working_size` of the stream's
+/// panorama size), so that whatever else cuts a stored pair's views (`huginn export`) gets
+/// the pixels its pose was estimated on.
+pub fn working_panorama(panorama: image::RgbImage, (width, height): (u32, u32)) -> image::RgbImage {
+    if panorama.dimensions() == (width, height) {
+        panorama
+    } else {
+        image::imageops::resize(&panorama, width, height, image::imageops::FilterType::Triangle)
     }
 }
 

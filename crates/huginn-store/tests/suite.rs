@@ -978,7 +978,8 @@ mod postgres_only {
 /// pool's 30-s acquire timeout with only "pool timed out".
 #[tokio::test]
 async fn an_unreachable_postgres_is_named_at_once() {
-    let url = format!("postgres://postgres@127.0.0.1:{}/postgres", huginn_tests::free_port());
+    let closed = huginn_tests::ClosedPort::reserve();
+    let url = format!("postgres://postgres@127.0.0.1:{}/postgres", closed.port);
     let started = std::time::Instant::now();
     let err = Store::connect(&url).await.expect_err("nothing listens there");
     let message = format!("{:#}", anyhow::Error::from(err)).to_lowercase();
@@ -994,7 +995,8 @@ async fn an_unreachable_postgres_is_named_at_once() {
 /// A service waits for a database that is not up yet, and ends with the last attempt's cause.
 #[tokio::test]
 async fn waiting_for_postgres_ends_with_the_cause() {
-    let url = format!("postgres://postgres@127.0.0.1:{}/postgres", huginn_tests::free_port());
+    let closed = huginn_tests::ClosedPort::reserve();
+    let url = format!("postgres://postgres@127.0.0.1:{}/postgres", closed.port);
     let started = std::time::Instant::now();
     let err = Store::connect_waiting(&url, std::time::Duration::from_secs(1))
         .await

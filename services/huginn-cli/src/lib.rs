@@ -10,10 +10,12 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
 mod cluster;
+mod export;
 mod manifest;
 mod mine;
 mod pair;
 pub use cluster::{DeadArgs, JobArgs, JobsArgs, Remote, RetryArgs, SubmitArgs, WatchArgs};
+pub use export::ExportArgs;
 pub use mine::{EvalArgs, MineArgs, ParameterArgs};
 pub use pair::PairArgs;
 
@@ -40,6 +42,9 @@ pub enum Command {
     Mine(MineArgs),
     /// Measure mined pairs against a synthetic video's truth.
     Eval(EvalArgs),
+    /// Write stored pairs as training data: both views of every pair as images, and one JSON
+    /// line per pair with their intrinsics and pose.
+    Export(ExportArgs),
     /// Estimate the relative pose and overlap of two views, printed as JSON.
     Pair(PairArgs),
     /// Print what Huginn reads from a video: codec, size, rate, duration, projection.
@@ -188,6 +193,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Pair(args) => pair::pair(&args),
         Command::Mine(args) => mine::mine(&args),
         Command::Eval(args) => mine::eval(&args),
+        Command::Export(args) => export::export(&args),
         Command::Migrate(args) => migrate(&args),
         Command::Submit(args) => cluster::submit(&args),
         Command::Status(args) => cluster::status(&args),
@@ -431,7 +437,7 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         &mut miner,
         std::slice::from_ref(&video),
         &db,
-        true,
+        mine::Replace::All,
         false,
         &std::sync::atomic::AtomicBool::new(false),
     )?;

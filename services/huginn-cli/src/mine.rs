@@ -26,8 +26,34 @@ pub struct MineArgs {
     pub print_config: bool,
     /// Mine again the videos this database already holds as mined, replacing their results
     /// (without it they are skipped, so running a batch again resumes it).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "replace_changed")]
     pub replace: bool,
+    /// Mine again only the stored videos mined with other settings than this run's (or by
+    /// another Huginn version or model), replacing their results; those mined as this run
+    /// would mine them are skipped, so this run, stopped and started again, resumes.
+    #[arg(long)]
+    pub replace_changed: bool,
+}
+
+impl MineArgs {
+    fn replace(&self) -> Replace {
+        match (self.replace, self.replace_changed) {
+            (true, _) => Replace::All,
+            (false, true) => Replace::Changed,
+            (false, false) => Replace::None,
+        }
+    }
+}
+
+/// Which of the videos a database already holds as mined a run mines again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Replace {
+    /// None: they are skipped, so a batch run again resumes.
+    None,
+    /// Those whose stored parameter set differs from the run's (`--replace-changed`).
+    Changed,
+    /// All of them (`--replace`).
+    All,
 }
 
 /// The mining parameters a run takes from flags (`huginn mine`, `huginn submit`).
@@ -138,7 +164,14 @@ pub fn mine(args: &MineArgs) -> anyhow::Result<()> {
         }
     }
     let mut miner = Miner::new(config.clone())?;
-    let run = mine_videos(&mut miner, &args.videos, &args.db, args.replace, true, stop_on_signal())?;
+    let run = mine_videos(
+        &mut miner,
+        &args.videos,
+        &args.db,
+        args.replace(),
+        true,
+        stop_on_signal(),
+    )?;
     if !run.summary.is_empty() {
         println!("{}", run.summary);
     }
@@ -240,9 +273,9 @@ pub struct Stopped {
     /// Whether the video it was mining keeps results an earlier run stored (a `--replace` run).
     pub mining_kept_earlier: bool,
     pub not_started: usize,
-    /// Whether the run was mining stored videos again (`--replace`): the same command then
+    /// Which stored videos the run was mining again: with `--replace` the same command then
     /// starts over rather than resuming.
-    pub replacing: bool,
+    pub replacing: Replace,
 }
 
 impl MineRun {
@@ -261,10 +294,13 @@ impl MineRun {
             if stopped.not_started > 0 {
                 left.push(format!("{} more not started", stopped.not_started));
             }
-            let again = if stopped.replacing {
-                "the same command again starts over (--replace mines every video again)"
-            } else {
-                "the same command again resumes (stored videos are skipped)"
+            let again = match stopped.replacing {
+                Replace::All => {
+                    "the same command again starts over (--replace mines every video again; \
+                     --replace-changed only those stored with other settings)"
+                }
+                Replace::Changed => "the same command again resumes (videos stored with these settings are skipped)",
+                Replace::None => "the same command again resumes (stored videos are skipped)",
             };
             let line = format!(
                 "stopped ({}): {}; {again}",
@@ -324,16 +360,16 @@ fn refuse_shared_ids(videos: &[PathBuf]) -> anyhow::Result<Vec<(String, String)>
 }
 
 /// Mines each video and commits it, one transaction a video. A video the database already
-/// holds as mined from the same file is skipped unless `replace`, so re-running a batch
-/// resumes it; one it holds from another file refuses the whole run before anything is
-/// mined. A video that fails to decode or mine is recorded as failed and the run goes on; one
+/// holds as mined from the same file is skipped unless `replace` says to mine it again, so
+/// re-running a batch resumes it; one it holds from another file refuses the whole run
+/// before anything is mined. A video that fails to decode or mine is recorded as failed and the run goes on; one
 /// that cannot be opened at all is named before the database is opened, and a run none of
 /// whose videos can be opened opens none (a new SQLite file is not created).
 pub fn mine_videos(
     miner: &mut Miner,
     videos: &[PathBuf],
     db: &str,
-    replace: bool,
+    replace: Replace,
     show_progress: bool,
     stop: &AtomicBool,
 ) -> anyhow::Result<MineRun> {
@@ -390,12 +426,14 @@ pub fn mine_videos(
                 path.display(),
                 record.source_uri
             ),
-            Some(record) if record.state == "done" && !replace => {
+            Some(record) if record.state == "done" && replace != Replace::All => {
                 let mined_with = block_on(store.mined_parameters(id))??;
-                Some((
-                    record.pair_count.unwrap_or(0),
-                    changed_settings(&mined_with, &parameters),
-                ))
+                let changed = changed_settings(&mined_with, &parameters);
+                if replace == Replace::Changed && !changed.is_empty() {
+                    None
+                } else {
+                    Some((record.pair_count.unwrap_or(0), changed))
+                }
             }
             _ => None,
         });
@@ -421,14 +459,20 @@ pub fn mine_videos(
         }
         let Some(info) = info else { continue };
         if let Some((pairs, changed)) = stored_pairs {
-            let settings = if changed.is_empty() {
-                String::new()
+            let line = if replace == Replace::Changed {
+                format!(
+                    "{id}: already mined into this database with these settings ({pairs} pairs), skipped; --replace mines it again"
+                )
+            } else if changed.is_empty() {
+                format!("{id}: already mined into this database ({pairs} pairs), skipped; --replace mines it again")
             } else {
-                format!(" with other settings ({})", changed.join(", "))
+                format!(
+                    "{id}: already mined into this database ({pairs} pairs) with other settings ({}), skipped; \
+                     --replace-changed mines again those mined otherwise, --replace every one",
+                    changed.join(", ")
+                )
             };
-            lines.push(format!(
-                "{id}: already mined into this database ({pairs} pairs){settings}, skipped; --replace mines it again"
-            ));
+            lines.push(line);
             continue;
         }
         if let Some(warning) = info.panorama.stretched_warning() {
@@ -637,6 +681,19 @@ fn truth_mismatch(
     (mined_end > seconds - 0.5 / fps).then(|| format!("has frames mined up to {mined_end:.2} s"))
 }
 
+/// How many ids [`held_videos`] names.
+const HELD_SHOWN: usize = 10;
+
+/// The mined videos a database holds, for a message refusing an id it does not: the first
+/// [`HELD_SHOWN`] of `ids` (in id order), and `…` where there are more.
+pub(crate) fn held_videos(ids: &[String]) -> String {
+    match ids.len() {
+        0 => "no mined video".to_owned(),
+        n if n > HELD_SHOWN => format!("mined videos {}, …", ids[..HELD_SHOWN].join(", ")),
+        _ => format!("mined videos {}", ids.join(", ")),
+    }
+}
+
 pub fn evaluate(args: &EvalArgs) -> anyhow::Result<Evaluation> {
     let truth = huginn_synth::Truth::load(&args.truth)?;
     let id = args
@@ -652,14 +709,11 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<Evaluation> {
         let record = store.video(&id).await;
         if let Err(huginn_store::StoreError::UnknownVideo(_)) = record {
             // Say what it does hold: the id is the mined file's name, and the truth's may differ.
-            const SHOWN: usize = 10;
-            let ids = store.mined_video_ids(SHOWN + 1).await?;
-            let held = match ids.len() {
-                0 => "no mined video".to_owned(),
-                n if n > SHOWN => format!("mined videos {}, …", ids[..SHOWN].join(", ")),
-                _ => format!("mined videos {}", ids.join(", ")),
-            };
-            bail!("{db} holds no video {id:?} ({held}); --video ID names the one to evaluate");
+            let ids = store.mined_video_ids(HELD_SHOWN + 1).await?;
+            bail!(
+                "{db} holds no video {id:?} ({}); --video ID names the one to evaluate",
+                held_videos(&ids)
+            );
         }
         let record = record?;
         let pairs = store.stored_pairs(&id).await?;

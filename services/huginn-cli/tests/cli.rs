@@ -381,16 +381,7 @@ fn mine_then_eval_a_synthetic_video() {
     )
     .unwrap();
     let db = format!("sqlite:{}", dir.path().join("m.db").display());
-    let mine_as_configured = || {
-        huginn(&[
-            "mine",
-            video.to_str().unwrap(),
-            "--db",
-            &db,
-            "--config",
-            config.to_str().unwrap(),
-        ])
-    };
+    let mine_as_configured = || mine_with(&video, &db, &config, &[]);
     let mine = mine_as_configured();
     assert!(mine.status.success(), "{}", text(&mine));
     let summary = String::from_utf8_lossy(&mine.stdout);
@@ -505,7 +496,8 @@ fn mine_then_eval_a_synthetic_video() {
     std::fs::write(&empty, b"").unwrap();
     let empty_db = format!("sqlite:{}", empty.display());
     // Where no Postgres listens, the cause at once (not 30 s later, "pool timed out").
-    let port = huginn_tests::free_port();
+    let closed = huginn_tests::ClosedPort::reserve();
+    let port = closed.port;
     let nowhere = format!("postgres://postgres@127.0.0.1:{port}/postgres");
     // A password in the URL is not repeated in the message.
     let with_password = format!("postgres://postgres:s3cr3t@127.0.0.1:{port}/postgres");
@@ -683,6 +675,28 @@ fn mine_then_eval_a_synthetic_video() {
             && said.contains("refine.max_calls 1 when mined, 4 now"),
         "{said}"
     );
+    // --replace-changed skips a video stored with the run's own settings and mines again one
+    // stored with others; run again, it skips that one too (so a stopped run of it resumes).
+    let replace_changed = |config: &std::path::Path| {
+        let out = mine_with(&video, &db, config, &["--replace-changed"]);
+        assert!(out.status.success(), "{}", text(&out));
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let same = "already mined into this database with these settings";
+    let said = replace_changed(&config);
+    assert!(said.contains(same), "{said}");
+    assert_eq!(pairs_now(), stored);
+    let narrower = dir.path().join("narrower.toml");
+    std::fs::write(
+        &narrower,
+        "size_px = 320\nwindow = 3\nyaws_deg = [45.0, 135.0, 225.0, 315.0]\n[refine]\nmax_calls = 1\n",
+    )
+    .unwrap();
+    let said = replace_changed(&narrower);
+    assert!(said.contains("replacing the results stored before"), "{said}");
+    assert_ne!(pairs_now(), stored, "a window of 3 keeps fewer pairs than one of 6");
+    let said = replace_changed(&narrower);
+    assert!(said.contains(same), "{said}");
     // A video that cannot be mined is named and the run goes on with the rest; the exit
     // status says that one failed.
     let junk = dir.path().join("junk.mp4");
@@ -759,6 +773,20 @@ fn synth_scene(dir: &std::path::Path, name: &str, args: &[&str]) -> std::path::P
     let out = huginn(&all);
     assert!(out.status.success(), "{}", text(&out));
     scene.join("video.mp4")
+}
+
+/// `huginn mine VIDEO --db DB --config CONFIG FLAGS…`, run to its end.
+fn mine_with(video: &std::path::Path, db: &str, config: &std::path::Path, flags: &[&str]) -> Output {
+    let mut args = vec![
+        "mine",
+        video.to_str().unwrap(),
+        "--db",
+        db,
+        "--config",
+        config.to_str().unwrap(),
+    ];
+    args.extend(flags);
+    huginn(&args)
 }
 
 /// A synthetic street of `seconds` at 4 fps in `dir/name/video.mp4`.
@@ -934,7 +962,8 @@ fn ctrl_c_or_sigterm_hands_the_video_back_and_the_same_command_resumes() {
     assert!(
         String::from_utf8_lossy(&out.stderr).contains(
             "huginn: stopped (Ctrl-C): video.mp4 was being mined again and keeps its earlier results, 1 more not started; \
-             the same command again starts over (--replace mines every video again)"
+             the same command again starts over (--replace mines every video again; \
+             --replace-changed only those stored with other settings)"
         ),
         "{}",
         text(&out)
@@ -948,4 +977,200 @@ fn ctrl_c_or_sigterm_hands_the_video_back_and_the_same_command_resumes() {
             .unwrap()
     });
     assert_eq!(totals, vec![Some(2.0)]);
+}
+
+/// The angle in degrees between two rotations given as row-major 3×3 JSON matrices.
+fn angle_between(a: &serde_json::Value, b: &serde_json::Value) -> f64 {
+    let m = |v: &serde_json::Value| -> Vec<Vec<f64>> { serde_json::from_value(v.clone()).unwrap() };
+    let (a, b) = (m(a), m(b));
+    // trace(Aᵀ·B) = Σ a_ij·b_ij
+    let trace: f64 = (0..3)
+        .flat_map(|i| (0..3).map(move |j| (i, j)))
+        .map(|(i, j)| a[i][j] * b[i][j])
+        .sum();
+    ((trace - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+/// A dataset builder mines a street and exports it: every stored pair becomes a line whose
+/// two images are the views mining cut (the same pixels `huginn views` cuts at that frame and
+/// those angles) and whose pose the images bear out; the export can be filtered, repeated,
+/// pointed at a moved video, and never writes into a folder of someone else's files.
+#[test]
+fn export_writes_every_stored_pair_as_two_images_and_their_pose() {
+    let dir = tempfile::tempdir().unwrap();
+    let video = street(dir.path(), "scene", "3");
+    let db = format!("sqlite:{}", dir.path().join("e.db").display());
+    let config = dir.path().join("small.toml");
+    std::fs::write(&config, "size_px = 256\n[refine]\nmax_calls = 1\n").unwrap();
+    let mine = mine_with(&video, &db, &config, &[]);
+    assert!(mine.status.success(), "{}", text(&mine));
+    let truth = video.with_file_name("truth.json");
+    let eval = json(&huginn(&[
+        "eval",
+        "--truth",
+        truth.to_str().unwrap(),
+        "--db",
+        &db,
+        "--json",
+    ]));
+    let stored = eval["stored_pairs"].as_u64().unwrap() as usize;
+    assert!(stored > 5, "{eval}");
+
+    let out = dir.path().join("dataset");
+    let export = |extra: &[&str]| {
+        let mut args = vec!["export", "--db", &db, "--out", out.to_str().unwrap()];
+        args.extend(extra);
+        huginn(&args)
+    };
+    let lines = || -> Vec<serde_json::Value> {
+        std::fs::read_to_string(out.join("pairs.jsonl"))
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    };
+    let done = export(&["--format", "png"]);
+    assert!(done.status.success(), "{}", text(&done));
+    assert!(
+        text(&done).contains(&format!("video.mp4: {stored} pairs")),
+        "{}",
+        text(&done)
+    );
+    let pairs = lines();
+    assert_eq!(pairs.len(), stored);
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("export.json")).unwrap()).unwrap();
+    assert_eq!(manifest["format"], "huginn-export/1");
+    assert_eq!(manifest["complete"], true);
+    let frame_pairs = std::fs::read_to_string(out.join("frame_pairs.jsonl")).unwrap();
+    assert!(frame_pairs.lines().count() >= 3, "{frame_pairs}");
+    for p in &pairs {
+        for image in ["image_a", "image_b"] {
+            let path = out.join(p[image].as_str().unwrap());
+            assert!(path.is_file(), "{p}");
+        }
+        assert_eq!(p["width"], 256);
+        let fx = p["intrinsics"]["fx"].as_f64().unwrap();
+        let fov = p["fov_deg"].as_f64().unwrap();
+        assert!(
+            (fx - 255.0 / (2.0 * (fov.to_radians() / 2.0).tan())).abs() < 1e-9,
+            "{p}"
+        );
+    }
+
+    // The views are mining's: `huginn views` cuts the same pixels at that frame and angles
+    // (the video is narrower than mining's working width, so both cut the decoded panorama).
+    let best = pairs
+        .iter()
+        .max_by(|x, y| x["mu"].as_f64().unwrap().total_cmp(&y["mu"].as_f64().unwrap()))
+        .unwrap();
+    let again = dir.path().join("again.png");
+    let cut = huginn(&[
+        "views",
+        video.to_str().unwrap(),
+        "--at",
+        &best["time_b_s"].to_string(),
+        "--yaw",
+        &best["view_b"]["yaw_deg"].to_string(),
+        "--pitch",
+        &best["view_b"]["pitch_deg"].to_string(),
+        "--fov",
+        &best["fov_deg"].to_string(),
+        "--size",
+        "256",
+        "--out",
+        again.to_str().unwrap(),
+    ]);
+    assert!(cut.status.success(), "{}", text(&cut));
+    assert!(
+        std::fs::read(&again).unwrap() == std::fs::read(out.join(best["image_b"].as_str().unwrap())).unwrap(),
+        "{best}"
+    );
+    // And the pose is the images': estimated again from the two files, it is the stored one.
+    let (a, b) = (
+        out.join(best["image_a"].as_str().unwrap()),
+        out.join(best["image_b"].as_str().unwrap()),
+    );
+    let estimate = json(&huginn(&[
+        "pair",
+        a.to_str().unwrap(),
+        b.to_str().unwrap(),
+        "--fov",
+        &best["fov_deg"].to_string(),
+    ]));
+    assert_eq!(estimate["overlapping"], true, "{estimate}");
+    let off = angle_between(&estimate["rotation"]["matrix"], &best["rotation_b_from_a"]);
+    assert!(
+        off < 1.0,
+        "{off}° between the stored pose and the images' own: {best} {estimate}"
+    );
+
+    // Filtered: only the metric pairs; run again into the same folder, which it replaces.
+    let metric = pairs.iter().filter(|p| !p["translation_m"].is_null()).count();
+    let again = export(&["--metric-only"]);
+    assert!(again.status.success(), "{}", text(&again));
+    assert_eq!(lines().len(), metric);
+    assert!(
+        !out.join(best["image_a"].as_str().unwrap())
+            .with_extension("png")
+            .exists(),
+        "the earlier export's PNG views are gone"
+    );
+    assert!(lines().iter().all(|p| p["image_a"].as_str().unwrap().ends_with(".jpg")));
+
+    // Bad requests are named and change nothing.
+    let mine_folder = dir.path().join("mine");
+    std::fs::create_dir(&mine_folder).unwrap();
+    std::fs::write(mine_folder.join("notes.txt"), b"mine").unwrap();
+    let refused = huginn(&["export", "--db", &db, "--out", mine_folder.to_str().unwrap()]);
+    assert!(!refused.status.success());
+    assert!(
+        text(&refused).contains("no earlier huginn export wrote"),
+        "{}",
+        text(&refused)
+    );
+    assert_eq!(std::fs::read_dir(&mine_folder).unwrap().count(), 1);
+    let unknown = export(&["--video", "nosuch.mp4"]);
+    assert!(!unknown.status.success());
+    assert!(
+        text(&unknown).contains("nosuch.mp4") && text(&unknown).contains("video.mp4"),
+        "{}",
+        text(&unknown)
+    );
+
+    // A video moved since it was mined is named, and found again with --media.
+    let moved = dir.path().join("moved");
+    std::fs::create_dir(&moved).unwrap();
+    std::fs::rename(&video, moved.join("video.mp4")).unwrap();
+    let lost = export(&[]);
+    assert!(!lost.status.success());
+    assert!(
+        text(&lost).contains("video.mp4: not exported") && text(&lost).contains("--media"),
+        "{}",
+        text(&lost)
+    );
+    // A shorter video by that name is not the one mined: its frames are not at the mined times.
+    let impostor = street(dir.path(), "impostor", "2");
+    let wrong = export(&["--media", impostor.parent().unwrap().to_str().unwrap()]);
+    assert!(!wrong.status.success());
+    assert!(
+        !out.join("views/video.mp4").exists(),
+        "no views are left of a video not exported"
+    );
+    assert!(
+        text(&wrong).contains("not the video that was mined"),
+        "{}",
+        text(&wrong)
+    );
+    // (A video named twice is exported once.)
+    let found = export(&[
+        "--media",
+        moved.to_str().unwrap(),
+        "--video",
+        "video.mp4",
+        "--video",
+        "video.mp4",
+    ]);
+    assert!(found.status.success(), "{}", text(&found));
+    assert_eq!(lines().len(), stored);
 }
