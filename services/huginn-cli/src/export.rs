@@ -213,13 +213,18 @@ fn export_video(
     pairs_file: &mut std::io::BufWriter<std::fs::File>,
     frame_pairs_file: &mut std::io::BufWriter<std::fs::File>,
 ) -> anyhow::Result<Counts> {
-    let (record, pairs, frame_pairs, parameters) = crate::block_on(async {
-        let record = store.video(id).await?;
-        let pairs = store.stored_pairs(id).await?;
-        let frame_pairs = store.stored_frame_pairs(id).await?;
-        let parameters = store.mined_parameters(id).await?;
-        anyhow::Ok((record, pairs, frame_pairs, parameters))
-    })??;
+    let (record, (pairs, frame_pairs, parameters)) = crate::block_on(read_one_commit(
+        async || {
+            let record = store.video(id).await?;
+            anyhow::Ok((record.committed_epoch, record))
+        },
+        async || {
+            let pairs = store.stored_pairs(id).await?;
+            let frame_pairs = store.stored_frame_pairs(id).await?;
+            let parameters = store.mined_parameters(id).await?;
+            anyhow::Ok((pairs, frame_pairs, parameters))
+        },
+    ))??;
     let config = MineConfig::from_stored(&parameters).context("its stored parameter set")?;
     let pairs: Vec<StoredPair> = pairs
         .into_iter()
@@ -316,6 +321,35 @@ fn export_video(
         counts.frame_pairs += 1;
     }
     Ok(counts)
+}
+
+/// How many times [`read_one_commit`] reads a video's results before giving up on it.
+const READ_TRIES: usize = 3;
+
+/// A video's results as one commit left them. The reads are separate queries, and a run
+/// mining the video again (`huginn mine --replace`, a worker) may commit between them, which
+/// would mix two minings' pairs, frame pairs and parameters in one export. Each commit sets
+/// the video's `committed_epoch` to its own lease's epoch, and every lease has a new one, so
+/// the same epoch before and after the reads means no commit came between: otherwise the
+/// results are read again, [`READ_TRIES`] times at most. `committed` returns the epoch and
+/// the record it was read from; the one read after the results is returned with them.
+async fn read_one_commit<R, T>(
+    mut committed: impl AsyncFnMut() -> anyhow::Result<(Option<i64>, R)>,
+    mut read: impl AsyncFnMut() -> anyhow::Result<T>,
+) -> anyhow::Result<(R, T)> {
+    let mut before = committed().await?.0;
+    for _ in 0..READ_TRIES {
+        let results = read().await?;
+        let (after, now) = committed().await?;
+        if after == before {
+            return Ok((now, results));
+        }
+        before = after;
+    }
+    bail!(
+        "its results were replaced {READ_TRIES} times while they were read (another run is \
+         mining it again); export it once that run has finished"
+    )
 }
 
 /// `line` with a pose's fields, written the same way for view pairs and frame pairs.
@@ -560,6 +594,42 @@ mod tests {
         );
         assert_eq!(millidegrees(-80.1234), -80_123);
         assert_eq!(millidegrees(269.9996), 270_000);
+    }
+
+    /// A commit between the reads (the epoch moves) makes them read again; results read
+    /// between two equal epochs are returned with the later record.
+    #[test]
+    fn results_are_read_again_when_a_commit_lands_between_the_reads() {
+        let read_with = |epochs: Vec<Option<i64>>| {
+            let mut epochs = epochs.into_iter();
+            let mut reads = 0;
+            let result = crate::block_on(read_one_commit(
+                async || {
+                    let epoch = epochs.next().expect("no more epoch reads than given");
+                    anyhow::Ok((epoch, format!("record at {epoch:?}")))
+                },
+                async || {
+                    reads += 1;
+                    anyhow::Ok(reads)
+                },
+            ))
+            .unwrap();
+            (result.map_err(|e| e.to_string()), reads)
+        };
+        assert_eq!(
+            read_with(vec![Some(1), Some(1)]),
+            (Ok(("record at Some(1)".into(), 1)), 1)
+        );
+        // Mined again during the first read: read once more, at the new commit.
+        assert_eq!(
+            read_with(vec![Some(1), Some(2), Some(2)]),
+            (Ok(("record at Some(2)".into(), 2)), 2)
+        );
+        // Replaced on every read: named, not exported from a mix.
+        let (refused, reads) = read_with(vec![Some(1), Some(2), Some(3), Some(4)]);
+        assert_eq!(reads, READ_TRIES);
+        let message = refused.unwrap_err();
+        assert!(message.contains("replaced 3 times"), "{message}");
     }
 
     #[test]
