@@ -2,7 +2,9 @@
 
 /// Has glibc's allocator keep up to 128 MiB of freed memory for reuse rather than hand it back
 /// to the kernel, and serve blocks up to 32 MiB from its heaps rather than from fresh mappings.
-/// Call it once, first thing in a binary that mines. Why: every view SIFT describes builds and
+/// Call it once, early in a binary that mines and after its logging is set up: where the
+/// allocator does not take the settings it says so at debug level, and mining still works,
+/// its pyramids' pages going back to the kernel and faulting in again. Why: every view SIFT describes builds and
 /// frees an image pyramid of tens of MiB (in OpenCV, outside Rust's allocator), and glibc's
 /// defaults trim the top of a heap once 2× its adaptive mapping threshold lies free there, so
 /// each pyramid's pages were returned and faulted back in zeroed for the next view. On a 7-s
@@ -21,10 +23,15 @@ pub fn keep_freed_memory() -> bool {
         let mapped = unsafe { libc::mallopt(libc::M_MMAP_THRESHOLD, MAPPED_FROM_MIB << 20) };
         // SAFETY: as above.
         let trimmed = unsafe { libc::mallopt(libc::M_TRIM_THRESHOLD, TRIMMED_FROM_MIB << 20) };
-        mapped == 1 && trimmed == 1
+        let taken = mapped == 1 && trimmed == 1;
+        if !taken {
+            tracing::debug!(mapped, trimmed, "glibc did not take keep_freed_memory's settings");
+        }
+        taken
     }
     #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
     {
+        tracing::debug!("keep_freed_memory: not glibc, the allocator's settings are left as they are");
         false
     }
 }

@@ -10,10 +10,7 @@ fn main() -> std::process::ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
-    if !huginn_mine::keep_freed_memory() {
-        // Mining still works; its image pyramids' pages go back to the kernel and fault in again.
-        tracing::debug!("the allocator did not take keep_freed_memory's settings (not glibc?)");
-    }
+    huginn_mine::keep_freed_memory();
     match huginn::run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

@@ -6,10 +6,7 @@ use clap::Parser;
 async fn main() -> std::process::ExitCode {
     let config = huginn_worker::Config::parse();
     huginn_service::init_tracing("info");
-    if !huginn_mine::keep_freed_memory() {
-        // Mining still works; its image pyramids' pages go back to the kernel and fault in again.
-        tracing::debug!("the allocator did not take keep_freed_memory's settings (not glibc?)");
-    }
+    huginn_mine::keep_freed_memory();
     match huginn_worker::run(config, huginn_service::shutdown_signal()).await {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
