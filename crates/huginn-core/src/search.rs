@@ -276,6 +276,33 @@ pub fn predicted_overlap(
     samples: &[DepthSample],
     content: (&ContentGrid, &ContentGrid),
 ) -> f64 {
+    predicted_overlap_with_floor(a, b, rotation_b_from_a, translation, samples, content, None)
+}
+
+/// A floor plane for [`predicted_overlap_with_floor`]: `height` below both cameras, in the
+/// unit of the translation, in the level frames of each view's `pano_from_camera` (the two
+/// panoramas are taken at one camera height). A grid ray below the horizon with no sample
+/// within `radius_px` of its pixel meets the nearer of the floor and the nearest sample (a
+/// wall or a box standing in front of the floor). Why: the coarse matches lie on the boxes
+/// and walls, and the ground between two frames, which decides how much a view looking down
+/// the path shares, holds none; with the true depth below the horizon the ranking found 354
+/// of the 376 calibration true pairs against 337 (docs/MEASUREMENTS.md).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Floor {
+    pub height: f64,
+    pub radius_px: f64,
+}
+
+/// [`predicted_overlap`] with an optional [`Floor`]; without one the same figure.
+pub fn predicted_overlap_with_floor(
+    a: &ViewSpec,
+    b: &ViewSpec,
+    rotation_b_from_a: &Rotation3<f64>,
+    translation: Option<&Vector3<f64>>,
+    samples: &[DepthSample],
+    content: (&ContentGrid, &ContentGrid),
+    floor: Option<Floor>,
+) -> f64 {
     let (ka, kb) = (a.intrinsics(), b.intrinsics());
     let r = rotation_b_from_a;
     let Some(t) = translation.filter(|_| !samples.is_empty()) else {
@@ -285,7 +312,7 @@ pub fn predicted_overlap(
             |ray, _| r.inverse() * ray,
         ));
     };
-    // The samples as pixels and z-depths in each view.
+    let (la, lb) = (a.pano_from_camera(), b.pano_from_camera());
     let points: Vec<Vector3<f64>> = samples.iter().map(|s| ka.ray(s.u, s.v) * s.depth).collect();
     let in_a: Vec<((f64, f64), f64)> = samples.iter().zip(&points).map(|(s, p)| ((s.u, s.v), p.z)).collect();
     let in_b: Vec<((f64, f64), f64)> = points
@@ -295,26 +322,141 @@ pub fn predicted_overlap(
             kb.project(&q).map(|pixel| (pixel, q.z))
         })
         .collect();
-    let a_to_b = |ray: Vector3<f64>, pixel| match depth_near(&in_a, pixel) {
+    let depth_at = |list: &[((f64, f64), f64)], level: &Rotation3<f64>, ray: &Vector3<f64>, (x, y): (f64, f64)| {
+        // The nearest sample alone rather than a median of a few: depth changes at the edge
+        // of an object, which a median blurs (the median of the 3 nearest found 226 of 263 true
+        // pairs on six calibration scenes, the nearest 230).
+        let nearest = list
+            .iter()
+            .map(|&((u, v), depth)| ((u - x).powi(2) + (v - y).powi(2), depth))
+            .min_by(|p, q| p.0.total_cmp(&q.0));
+        let Some(floor) = floor else {
+            return nearest.map(|(_, depth)| depth);
+        };
+        if let Some((d2, depth)) = nearest
+            && d2 <= floor.radius_px * floor.radius_px
+        {
+            return Some(depth);
+        }
+        // `ray` has z = 1, so the floor's distance along it is its z-depth too.
+        let down = (level * ray).y;
+        if down > 1e-3 {
+            let plane = floor.height / down;
+            return Some(nearest.map_or(plane, |(_, near)| plane.min(near)));
+        }
+        nearest.map(|(_, depth)| depth)
+    };
+    let a_to_b = |ray: Vector3<f64>, pixel| match depth_at(&in_a, &la, &ray, pixel) {
         Some(depth) => r * (ray * depth) + t,
         None => r * ray,
     };
-    let b_to_a = |ray: Vector3<f64>, pixel| match depth_near(&in_b, pixel) {
+    let b_to_a = |ray: Vector3<f64>, pixel| match depth_at(&in_b, &lb, &ray, pixel) {
         Some(depth) => r.inverse() * (ray * depth - t),
         None => r.inverse() * ray,
     };
     share_seen((a, &ka, content.0), (b, &kb), a_to_b).min(share_seen((b, &kb, content.1), (a, &ka), b_to_a))
 }
 
-/// The depth of the sample (pixel, depth) nearest to `pixel`. The nearest alone rather than a
-/// median of a few: depth changes at the edge of an object, which a median blurs (the median
-/// of the 3 nearest found 226 of 263 true pairs on six calibration scenes, the nearest 230).
-fn depth_near(samples: &[((f64, f64), f64)], (x, y): (f64, f64)) -> Option<f64> {
+/// The coarse samples of a combination triangulated again with another pose of its views:
+/// each sample's match in b is where the coarse pose (`coarse_rotation`, `coarse_translation`)
+/// carries it, and its new depth is the midpoint of the closest approach of a's ray and b's
+/// ray under `rotation`, `translation` (`x_b = R·x_a + t`, in the new pose's unit). Samples
+/// whose rays are parallel or meet behind either camera are dropped. Why: the coarse pass's
+/// matches are sound where its pose is not; a full call's pose carried into the combination
+/// gives them depths that agree with it (and a floor that fits them).
+pub fn retriangulated(
+    samples: &[DepthSample],
+    (a, b): (&ViewSpec, &ViewSpec),
+    (coarse_rotation, coarse_translation): (&Rotation3<f64>, &Vector3<f64>),
+    (rotation, translation): (&Rotation3<f64>, &Vector3<f64>),
+) -> Vec<DepthSample> {
+    let (ka, kb) = (a.intrinsics(), b.intrinsics());
+    // b's centre in a's frame.
+    let centre_b = -(rotation.inverse() * translation);
     samples
         .iter()
-        .map(|&((u, v), depth)| ((u - x).powi(2) + (v - y).powi(2), depth))
-        .min_by(|p, q| p.0.total_cmp(&q.0))
-        .map(|(_, depth)| depth)
+        .filter_map(|s| {
+            let ray_a = ka.ray(s.u, s.v);
+            let (x, y) = kb.project(&(coarse_rotation * (ray_a * s.depth) + coarse_translation))?;
+            let ray_b = rotation.inverse() * kb.ray(x, y);
+            // Closest approach of centre_a + λa·ray_a and centre_b + λb·ray_b (centre_a = 0).
+            let w = -centre_b;
+            let (aa, ab, bb) = (ray_a.dot(&ray_a), ray_a.dot(&ray_b), ray_b.dot(&ray_b));
+            let (aw, bw) = (ray_a.dot(&w), ray_b.dot(&w));
+            let denom = aa * bb - ab * ab;
+            if denom.abs() < 1e-9 {
+                return None;
+            }
+            let depth_a = (ab * bw - bb * aw) / denom;
+            let depth_b = (aa * bw - ab * aw) / denom;
+            (depth_a > 0.0 && depth_b > 0.0).then_some(DepthSample { depth: depth_a, ..*s })
+        })
+        .collect()
+}
+
+/// A panorama-to-panorama pose for re-ranking: rotation `x_u = R·x_t + direction·baseline`,
+/// the unit baseline direction, and the floor's height below the cameras in units of the
+/// baseline, where known.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PanoramaPose {
+    pub rotation: Rotation3<f64>,
+    pub direction: Vector3<f64>,
+    pub floor_height: Option<f64>,
+}
+
+/// The pose of panoramas `t < u` composed from the neighbouring frame pairs' poses in
+/// `steps`: `steps[&v]` is the pose of (v − 1, v), its translation in camera heights. `None`
+/// when a step is missing or the composed baseline vanishes. Why: a far frame pair's own fits
+/// are the weak ones (the floor was found on 2 of street:3's ten frame pairs three or more
+/// frames apart), while its neighbours' are good to within a few percent; composed, they give
+/// the far pair a pose and a floor height (one camera height in units of the composed baseline).
+pub fn chained_pose(
+    steps: &BTreeMap<usize, (Rotation3<f64>, Vector3<f64>)>,
+    t: usize,
+    u: usize,
+) -> Option<PanoramaPose> {
+    if u <= t {
+        return None;
+    }
+    let (mut rotation, mut translation) = (Rotation3::identity(), Vector3::zeros());
+    for v in t + 1..=u {
+        let (step_rotation, step_translation) = steps.get(&v)?;
+        translation = step_rotation * translation + step_translation;
+        rotation = step_rotation * rotation;
+    }
+    let length = translation.norm();
+    (length > 1e-9).then(|| PanoramaPose {
+        rotation,
+        direction: translation / length,
+        floor_height: Some(1.0 / length),
+    })
+}
+
+/// Ranks a frame pair's candidates again once `first`, the candidate already called, has
+/// given a better pose: `first` stays first (its call is made), the others go to the first
+/// tier where `overlap_of` (their predicted overlap under the new pose) reaches `min_overlap`,
+/// then by matches, ties to the lower combination index.
+pub fn rank_again(
+    candidates: &mut [Candidate],
+    first: (usize, usize),
+    overlap_of: impl Fn((usize, usize)) -> f64,
+    min_overlap: f64,
+) {
+    for c in candidates.iter_mut() {
+        if c.combination == first {
+            c.predicted_to_overlap = true;
+            c.matches = f64::INFINITY;
+        } else {
+            c.predicted_to_overlap = overlap_of(c.combination) >= min_overlap;
+        }
+    }
+    candidates.sort_by(|x, y| {
+        (y.combination == first)
+            .cmp(&(x.combination == first))
+            .then(y.predicted_to_overlap.cmp(&x.predicted_to_overlap))
+            .then(y.matches.total_cmp(&x.matches))
+            .then(x.combination.cmp(&y.combination))
+    });
 }
 
 /// Of a grid of `from`'s pixels, the share that holds content and whose rays, carried by
@@ -704,6 +846,156 @@ mod tests {
         let shared = predicted_overlap(&a, &a, &Rotation3::identity(), Some(&right), &samples, ALL);
         // The near half's left half leaves b's view: three quarters of a's view stay in it.
         assert!((0.7..0.8).contains(&shared), "{shared}");
+    }
+
+    #[test]
+    fn a_floor_brings_the_ground_near_where_no_sample_lies() {
+        // A view looking 30° down, its only samples far off near the top, and b one unit
+        // ahead of a. Without a floor every ray meets the far samples' depth and the step
+        // hardly matters; with the floor one unit below, the ground at the bottom of a's view
+        // is under b or behind it, and leaves b's view.
+        let a = ViewSpec::square(0.0, -30.0, 90.0, 64);
+        let far: Vec<DepthSample> = [8.0, 32.0, 56.0]
+            .into_iter()
+            .map(|u| DepthSample {
+                u,
+                v: 2.0,
+                depth: 50.0,
+                confidence: 1.0,
+            })
+            .collect();
+        let ahead = -(a.camera_from_pano() * Vector3::z());
+        let overlap =
+            |floor| predicted_overlap_with_floor(&a, &a, &Rotation3::identity(), Some(&ahead), &far, ALL, floor);
+        let without = overlap(None);
+        assert_eq!(
+            without,
+            predicted_overlap(&a, &a, &Rotation3::identity(), Some(&ahead), &far, ALL)
+        );
+        let floor = |height| Some(Floor { height, radius_px: 6.0 });
+        let with_floor = overlap(floor(1.0));
+        assert!(without > 0.85 && with_floor < without - 0.2, "{without} {with_floor}");
+        // A floor far below is no nearer than the samples: the nearer of the two counts.
+        assert!((overlap(floor(1e6)) - without).abs() < 1e-9);
+        // A radius that reaches every ray leaves the samples' depth everywhere.
+        let wide = Some(Floor {
+            height: 1.0,
+            radius_px: 100.0,
+        });
+        assert!((overlap(wide) - without).abs() < 1e-9);
+    }
+
+    #[test]
+    fn retriangulated_samples_take_the_depth_the_new_pose_gives() {
+        // b turned 10° and stepped aside. The coarse pose has the right rotation and direction
+        // at twice the baseline, its depths twice the truth (the same matches); with the
+        // baseline of 1 the samples come back at the true depths.
+        let (a, b) = (
+            ViewSpec::square(0.0, 0.0, 90.0, 64),
+            ViewSpec::square(0.0, 0.0, 90.0, 64),
+        );
+        let rotation = Rotation3::from_axis_angle(&Vector3::y_axis(), 10f64.to_radians());
+        let translation = Vector3::new(-0.6, 0.0, -0.8);
+        let truth = [
+            Vector3::new(-1.0, 0.5, 4.0),
+            Vector3::new(0.8, -0.3, 6.0),
+            Vector3::new(0.0, 0.2, 3.0),
+        ];
+        let samples = samples_of(&a, &truth, 1.0)
+            .into_iter()
+            .map(|s| DepthSample {
+                depth: 2.0 * s.depth,
+                ..s
+            })
+            .collect::<Vec<_>>();
+        let again = retriangulated(
+            &samples,
+            (&a, &b),
+            (&rotation, &(2.0 * translation)),
+            (&rotation, &translation),
+        );
+        assert_eq!(again.len(), truth.len());
+        for (s, p) in again.iter().zip(&truth) {
+            assert!((s.depth - p.z).abs() < 1e-6, "{} against {}", s.depth, p.z);
+        }
+        // With the baseline reversed, a's and b's rays meet behind the cameras: dropped.
+        let reversed = retriangulated(
+            &samples,
+            (&a, &b),
+            (&rotation, &(2.0 * translation)),
+            (&rotation, &-translation),
+        );
+        assert!(reversed.is_empty(), "{reversed:?}");
+        // A pure rotation has no baseline to triangulate with.
+        let none = retriangulated(
+            &samples,
+            (&a, &b),
+            (&rotation, &(2.0 * translation)),
+            (&rotation, &Vector3::zeros()),
+        );
+        assert!(none.is_empty(), "{none:?}");
+    }
+
+    #[test]
+    fn chained_poses_compose_the_neighbours() {
+        // Two steps, each turning 5° and moving 0.5 camera heights: the composed pose carries
+        // a point as the two steps do, and the floor is one camera height in the composed
+        // baseline's unit.
+        let step = |deg: f64, t: Vector3<f64>| (Rotation3::from_axis_angle(&Vector3::y_axis(), deg.to_radians()), t);
+        let steps = BTreeMap::from([
+            (4, step(5.0, Vector3::new(0.0, 0.0, -0.5))),
+            (5, step(5.0, Vector3::new(0.1, 0.0, -0.49))),
+        ]);
+        let pose = chained_pose(&steps, 3, 5).expect("both steps are known");
+        let x = Vector3::new(1.0, -0.4, 3.0);
+        let ((r4, t4), (r5, t5)) = (steps[&4], steps[&5]);
+        let stepped = r5 * (r4 * x + t4) + t5;
+        let length = (r5 * t4 + t5).norm();
+        let composed = pose.rotation * x + pose.direction * length;
+        assert!((stepped - composed).norm() < 1e-12);
+        assert!((pose.direction.norm() - 1.0).abs() < 1e-12);
+        assert!((pose.floor_height.unwrap() - 1.0 / length).abs() < 1e-12);
+        assert!((pose.rotation.angle().to_degrees() - 10.0).abs() < 1e-9);
+        // One step alone is that step; a missing step or an empty span gives nothing.
+        assert!((chained_pose(&steps, 4, 5).unwrap().floor_height.unwrap() - 1.0 / t5.norm()).abs() < 1e-12);
+        assert_eq!(chained_pose(&steps, 2, 5), None);
+        assert_eq!(chained_pose(&steps, 5, 5), None);
+        // Steps that return to the start have no baseline.
+        let there_and_back = BTreeMap::from([
+            (1, step(0.0, Vector3::new(0.0, 0.0, 1.0))),
+            (2, step(0.0, Vector3::new(0.0, 0.0, -1.0))),
+        ]);
+        assert_eq!(chained_pose(&there_and_back, 0, 2), None);
+    }
+
+    #[test]
+    fn ranking_again_keeps_the_called_first_and_tiers_by_the_new_overlap() {
+        let c = |combination, predicted_to_overlap, matches| Candidate {
+            combination,
+            predicted_to_overlap,
+            matches,
+        };
+        let mut candidates = vec![
+            c((0, 0), true, 50.0),
+            c((1, 1), true, 40.0),
+            c((2, 2), false, 30.0),
+            c((3, 3), false, 20.0),
+            c((0, 1), false, 20.0),
+        ];
+        // The new pose says (1, 1) does not overlap and (2, 2), (3, 3), (0, 1) do; (3, 3) and
+        // (0, 1) tie on matches, so the lower index goes first.
+        let overlap = |combination| if combination == (1, 1) { 0.1 } else { 0.5 };
+        rank_again(&mut candidates, (0, 0), overlap, 0.3);
+        let order: Vec<_> = candidates.iter().map(|c| c.combination).collect();
+        assert_eq!(order, vec![(0, 0), (2, 2), (0, 1), (3, 3), (1, 1)]);
+        assert!(candidates[0].predicted_to_overlap && candidates[0].matches.is_infinite());
+        assert!(!candidates[4].predicted_to_overlap);
+        // The called candidate stays first even where the new pose says it does not overlap,
+        // and the budget goes to it before any other frame pair's candidates.
+        rank_again(&mut candidates, (1, 1), overlap, 0.3);
+        assert_eq!(candidates[0].combination, (1, 1));
+        let other = vec![c((0, 0), true, 1000.0)];
+        assert_eq!(share_calls(&[other, candidates], 1, 8), vec![0, 1]);
     }
 
     fn candidate(predicted_to_overlap: bool, matches: f64) -> Candidate {

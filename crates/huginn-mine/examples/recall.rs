@@ -9,8 +9,11 @@
 //!     street:7 room:7 loop:7 [--min-predicted-overlap 0.3] [--coarse-threshold 6] [--most-calls 8] [--threshold τ]
 //!     [--min-cell-contrast 0.01]
 //!     [--coarse-size 224] [--coarse-features 800] [--coarse-second-look-below 20] [--rescue-from 0.5] [--refine-calls 2] [--why]
-//!     [--first-turn parallel|shared_content] [--depth-oracle]
+//!     [--first-turn parallel|shared_content] [--depth-oracle] [--no-rank-again] [--floor-radius 14]
 //! ```
+//!
+//! `--no-rank-again` plans in one round, from the coarse pass alone (`prefilter.rank_again`
+//! off); `--floor-radius` is the second round's `prefilter.floor_radius_px`.
 //!
 //! `--depth-oracle` scales the pairs with a depth model that reads the synthetic truth
 //! ([`TruthDepthOracle`]) rather than with the camera-height prior.
@@ -25,6 +28,8 @@
 //! again with the miner's ranking and call sharing (`--min-predicted-overlap`,
 //! `--coarse-threshold`, `--most-calls`, `--keep`) and counts the true pairs whose planned
 //! call exhaustive mode's outcome says would keep them, in seconds rather than a mining run.
+//! It replays one round: with `prefilter.rank_again` the dump's predicted overlaps are the
+//! second round's, and the replay does not put each frame pair's first call first.
 
 use huginn_mine::eval::{TruthDepthOracle, both_ways, evaluate, median, refinement_overlaps, true_pairs};
 use huginn_mine::{MineConfig, Mined, Miner, SearchMode, Trace};
@@ -146,6 +151,8 @@ fn main() -> Result<(), String> {
             "--keep" => config.prefilter_keep = value(&arg)? as usize,
             "--why" => why = true,
             "--depth-oracle" => depth_oracle = true,
+            "--no-rank-again" => config.prefilter.rank_again = false,
+            "--floor-radius" => config.prefilter.floor_radius_px = value(&arg)?,
             "--first-turn" => {
                 let v = args.next().ok_or("--first-turn needs a value")?;
                 config.refine.first_turn = v.parse().map_err(|e| format!("--first-turn: {e}"))?;

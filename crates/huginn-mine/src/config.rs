@@ -127,6 +127,21 @@ pub struct PrefilterConfig {
     pub most_calls_per_frame_pair: usize,
     /// Most unused calls carried over to the next new frame's frame pairs.
     pub carry_calls: usize,
+    /// Rank each frame pair's combinations a second time once its first call is made: from
+    /// that call's pose, the coarse samples triangulated again with it, and a floor whose
+    /// height comes from the chain of neighbouring frame pairs (the miner's
+    /// `rank_again_from_first_calls`). The calls are the same (the first call is one the plan
+    /// makes anyway); they run in two rounds. It is what brings the prefilter to its goal: at
+    /// 0.25 of exhaustive mode's calls, 0.953 and 0.957 of exhaustive mode's true pairs on
+    /// the nine calibration and nine held-out scenes, against 0.928 and 0.924 without it
+    /// (docs/MEASUREMENTS.md).
+    pub rank_again: bool,
+    /// The second round fits the floor to the samples of the combinations whose coarse
+    /// rotation agrees with the first call's within this many degrees, besides the call's own.
+    pub rank_again_agreement_deg: f64,
+    /// A grid ray below the horizon with no coarse sample within this many pixels (of a
+    /// coarse view) meets the floor in the second round's predicted overlap.
+    pub floor_radius_px: f64,
 }
 
 impl Default for PrefilterConfig {
@@ -141,6 +156,9 @@ impl Default for PrefilterConfig {
             min_cell_contrast: 0.01,
             most_calls_per_frame_pair: 8,
             carry_calls: 64,
+            rank_again: true,
+            rank_again_agreement_deg: 5.0,
+            floor_radius_px: 14.0,
         }
     }
 }
@@ -450,6 +468,18 @@ impl MineConfig {
                 p.min_cell_contrast
             ));
         }
+        if !(0.0..=180.0).contains(&p.rank_again_agreement_deg) {
+            return bad(format!(
+                "prefilter.rank_again_agreement_deg {} must be in 0..=180",
+                p.rank_again_agreement_deg
+            ));
+        }
+        if !(p.floor_radius_px >= 0.0 && p.floor_radius_px.is_finite()) {
+            return bad(format!(
+                "prefilter.floor_radius_px {} must be a finite number of pixels, 0 or more",
+                p.floor_radius_px
+            ));
+        }
         if !(0.0..=1.0).contains(&self.refine.rescue_from_mu_share) {
             return bad(format!(
                 "refine.rescue_from_mu_share {} must be in 0..=1",
@@ -615,6 +645,11 @@ mod tests {
                 "[prefilter]\nmin_cell_contrast = -0.1",
                 "prefilter.min_cell_contrast -0.1",
             ),
+            (
+                "[prefilter]\nrank_again_agreement_deg = 200",
+                "prefilter.rank_again_agreement_deg 200",
+            ),
+            ("[prefilter]\nfloor_radius_px = -2", "prefilter.floor_radius_px -2"),
             (
                 "[prefilter]\ncoarse_second_look_below = -1",
                 "prefilter.coarse_second_look_below -1",

@@ -147,14 +147,16 @@ pub struct Mined {
 pub enum Trace<'a> {
     /// The prefilter's plan for one frame pair, where it runs its coarse pass (exhaustive mode
     /// and heading alone plan nothing to trace): every combination's coarse score (in
-    /// `search::all_combinations` order), the ranked candidates and how many got a call.
+    /// `search::all_combinations` order), the ranked candidates and how many got a call. With
+    /// `prefilter.rank_again`, the second round's: its predicted overlaps and ranking.
     Planned {
         frames: (usize, usize),
         scores: &'a [search::CoarseScore],
         candidates: &'a [search::Candidate],
         taken: usize,
     },
-    /// A full model call on a planned combination (its initial views, before refinement).
+    /// A full model call on a planned combination (its initial views, before refinement),
+    /// sent when the frame pair's calls are searched, the second round's first calls too.
     Estimated {
         frames: (usize, usize),
         combination: (usize, usize),
@@ -173,13 +175,32 @@ pub struct Miner {
     model: Box<dyn PairModel>,
     /// The prefilter's coarse pass (the no-weights estimator, whatever the pair model).
     coarse: Option<SiftEstimator>,
+    /// The prefilter's second round: the panorama pose of each neighbouring frame pair
+    /// (u − 1, u) whose first call passed and fitted a floor, keyed by u, its translation in
+    /// camera heights (`search::chained_pose`). Cleared per video.
+    chain: BTreeMap<usize, (Rotation3<f64>, Vector3<f64>)>,
+    /// The second round's first calls, by frame pair and combination, until
+    /// `search_frame_pairs` takes them as the plan's calls.
+    peeked: BTreeMap<(FramePairKey, (usize, usize)), PairEstimate>,
     depth: Option<Box<dyn DepthModel>>,
     tau: f64,
     trace: Option<TraceSink>,
 }
 
+/// Frames t < u.
+type FramePairKey = (usize, usize);
+
 /// Frames t < u and the view combinations (i, j) of theirs that get a full call.
 type PlannedFramePair = ((usize, usize), Vec<(usize, usize)>);
+
+/// The prefilter's coarse pass over every combination of two frames, in
+/// `search::all_combinations` order.
+struct CoarsePass {
+    scores: Vec<search::CoarseScore>,
+    estimates: Vec<PairEstimate>,
+    /// Each coarse view's content grid, frame t's then frame u's.
+    content: [Vec<search::ContentGrid>; 2],
+}
 
 /// A view pair that passes τ (at once or once refined), before its scale is fitted.
 struct Overlapping {
@@ -247,6 +268,8 @@ impl Miner {
         Self {
             specs: config.view_specs(),
             coarse_specs: config.coarse_view_specs(),
+            chain: BTreeMap::new(),
+            peeked: BTreeMap::new(),
             config,
             model,
             coarse,
@@ -313,6 +336,8 @@ impl Miner {
             }
         };
         self.model.clear_cache();
+        self.chain.clear();
+        self.peeked.clear();
         if let Some(c) = &mut self.coarse {
             c.clear_cache();
         }
@@ -356,7 +381,15 @@ impl Miner {
                 (bank.open_batch(batch.len()), bank.most_per_frame_pair())
             });
             let before = summary.window_calls;
-            let plans = self.plan_batch(&mut frames, &signatures, &batch, budget, &mut summary, &stopped)?;
+            let plans = self.plan_batch(
+                &mut frames,
+                &signatures,
+                &batch,
+                budget,
+                FoundBy::Window,
+                &mut summary,
+                &stopped,
+            )?;
             stopped()?;
             let planned: Vec<_> = batch.into_iter().zip(plans).collect();
             for found in self.search_frame_pairs(&mut frames, &planned, FoundBy::Window, &mut summary, &stopped)? {
@@ -392,6 +425,7 @@ impl Miner {
                         &signatures,
                         &[(t, u)],
                         (keep, keep),
+                        FoundBy::Propagation,
                         &mut summary,
                         &stopped,
                     )?;
@@ -435,14 +469,18 @@ impl Miner {
 
     /// Which view combinations of each frame pair in `batch` get a full call: all of them in
     /// exhaustive mode; with the prefilter, the coarse pass's best, the batch sharing `budget`
-    /// calls and each frame pair at most `most` ([`search::share_calls`]), or without a coarse
-    /// pass the `prefilter_keep` best aligned by heading per frame pair.
+    /// calls and each frame pair at most `most` ([`search::share_calls`]), ranked again from
+    /// each frame pair's first call where `prefilter.rank_again` is on
+    /// ([`Miner::rank_again_from_first_calls`]); without a coarse pass the `prefilter_keep`
+    /// best aligned by heading per frame pair.
+    #[allow(clippy::too_many_arguments)]
     fn plan_batch(
         &mut self,
         frames: &mut Frames,
         signatures: &[Vec<f32>],
         batch: &[(usize, usize)],
         (budget, most): (usize, usize),
+        found_by: FoundBy,
         summary: &mut Summary,
         stopped: &dyn Fn() -> Result<(), MineError>,
     ) -> Result<Vec<Vec<(usize, usize)>>, MineError> {
@@ -461,28 +499,38 @@ impl Miner {
                 .collect());
         }
         let mut ranked = Vec::with_capacity(batch.len());
-        let mut all_scores = Vec::with_capacity(batch.len());
+        let mut passes = Vec::with_capacity(batch.len());
         for &(t, u) in batch {
             stopped()?;
-            let scores = self.coarse_scores(frames, t, u)?.expect("a coarse pass is configured");
-            summary.coarse_estimates += scores.len();
+            let pass = self.coarse_pass(frames, t, u)?.expect("a coarse pass is configured");
+            summary.coarse_estimates += pass.scores.len();
             ranked.push(search::ranked_candidates(
                 &self.config.yaws_deg,
                 heading((t, u)),
-                &scores,
+                &pass.scores,
                 (
                     self.config.prefilter.coarse_threshold,
                     self.config.prefilter.min_predicted_overlap,
                 ),
             ));
-            all_scores.push(scores);
+            passes.push(pass);
         }
-        let taken = search::share_calls(&ranked, budget, most);
+        let mut taken = search::share_calls(&ranked, budget, most);
+        if self.config.prefilter.rank_again {
+            stopped()?;
+            let calls = self.rank_again_from_first_calls(frames, batch, &mut passes, &taken, &mut ranked)?;
+            summary.model_calls += calls;
+            match found_by {
+                FoundBy::Window => summary.window_calls += calls,
+                FoundBy::Propagation => summary.propagation_calls += calls,
+            }
+            taken = search::share_calls(&ranked, budget, most);
+        }
         if let Some(trace) = &mut self.trace {
-            for (((&frames, scores), candidates), &taken) in batch.iter().zip(&all_scores).zip(&ranked).zip(&taken) {
+            for (((&frames, pass), candidates), &taken) in batch.iter().zip(&passes).zip(&ranked).zip(&taken) {
                 trace(Trace::Planned {
                     frames,
-                    scores,
+                    scores: &pass.scores,
                     candidates,
                     taken,
                 });
@@ -493,6 +541,152 @@ impl Miner {
             .zip(taken)
             .map(|(candidates, n)| candidates.into_iter().take(n).map(|c| c.combination).collect())
             .collect())
+    }
+
+    /// The prefilter's second round. Each frame pair of `batch` that the first round gives a
+    /// call has its first candidate called now (its peek, kept in `self.peeked` for
+    /// [`Miner::search_frame_pairs`], so it is the same call, made once). Where the peek passes
+    /// τ, its pose is carried to the panoramas and into every combination, whose coarse samples
+    /// are triangulated again with it ([`search::retriangulated`]), and the floor is fitted to
+    /// the peek's samples and to those of the combinations whose coarse rotation agrees with
+    /// it. Neighbouring frame pairs (u − 1, u) keep their pose with the floor as the unit in
+    /// `self.chain`; a frame pair further apart takes its pose and floor height from the chain
+    /// of its neighbours where it is whole ([`search::chained_pose`]), else its own. Each frame
+    /// pair's combinations are then scored again with the floor
+    /// ([`search::predicted_overlap_with_floor`]) and ranked again ([`search::rank_again`]),
+    /// the peek first. Returns the calls made. Why: the coarse pose and the coarse depth, which
+    /// leaves out the ground, are where the first round's ranking goes wrong; on the nine
+    /// calibration scenes the true pose and depth would find 356 of the 376 true pairs against
+    /// 337, this round finds 346 at the same calls (docs/MEASUREMENTS.md).
+    fn rank_again_from_first_calls(
+        &mut self,
+        frames: &mut Frames,
+        batch: &[(usize, usize)],
+        passes: &mut [CoarsePass],
+        taken: &[usize],
+        ranked: &mut [Vec<search::Candidate>],
+    ) -> Result<usize, MineError> {
+        let firsts: Vec<(usize, (usize, usize))> = ranked
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| taken[*k] >= 1)
+            .filter_map(|(k, candidates)| candidates.first().map(|c| (k, c.combination)))
+            .collect();
+        let mut views = Vec::with_capacity(firsts.len());
+        for &(k, combination) in &firsts {
+            views.extend(combination_views(frames, batch[k], &self.specs, &[combination])?);
+        }
+        let pairs: Vec<(&View, &View)> = views.iter().map(|(a, b)| (a, b)).collect();
+        let peeks = self.model.estimate_batch(&pairs)?;
+        drop(pairs);
+        let p = &self.config.prefilter;
+        let (agreement_deg, radius_px, min_overlap) =
+            (p.rank_again_agreement_deg, p.floor_radius_px, p.min_predicted_overlap);
+        // The floor in units of the baseline: a camera height of 1 makes the scale 1 / height.
+        let unit_floor = FloorFit {
+            camera_height_m: 1.0,
+            ..FloorFit::default()
+        };
+        let combinations = search::all_combinations(self.coarse_specs.len());
+        let mut own: BTreeMap<usize, search::PanoramaPose> = BTreeMap::new();
+        for (&(k, (i, j)), (peek, (view_a, _))) in firsts.iter().zip(peeks.iter().zip(&views)) {
+            let passed = self.passes(peek);
+            if let Some(pose) = peek.pose.filter(|_| passed)
+                && let Some(translation) = pose.translation
+            {
+                let (pano_a, pano_b) = (self.specs[i].pano_from_camera(), self.specs[j].pano_from_camera());
+                let rotation = pano_b * pose.rotation * pano_a.inverse();
+                let direction = (pano_b * translation).normalize();
+                let mut candidates = huginn_core::scale::floor_candidates(
+                    &peek.depth_samples,
+                    &view_a.spec.intrinsics(),
+                    &view_a.spec.pano_from_camera(),
+                    &unit_floor,
+                );
+                for (estimate, &(ci, cj)) in passes[k].estimates.iter().zip(&combinations) {
+                    let (a, b) = (&self.coarse_specs[ci], &self.coarse_specs[cj]);
+                    let carried = carried_into(a, b, &rotation, &direction);
+                    if let Some(coarse) = estimate.pose
+                        && let Some(coarse_translation) = coarse.translation
+                        && (carried.0.inverse() * coarse.rotation).angle().to_degrees() <= agreement_deg
+                    {
+                        let samples = search::retriangulated(
+                            &estimate.depth_samples,
+                            (a, b),
+                            (&coarse.rotation, &coarse_translation),
+                            (&carried.0, &carried.1),
+                        );
+                        candidates.extend(huginn_core::scale::floor_candidates(
+                            &samples,
+                            &a.intrinsics(),
+                            &a.pano_from_camera(),
+                            &unit_floor,
+                        ));
+                    }
+                }
+                let floor_height = huginn_core::scale::fit_floor(&candidates, &unit_floor).map(|fit| 1.0 / fit.sigma);
+                let (t, u) = batch[k];
+                if u == t + 1
+                    && let Some(height) = floor_height
+                {
+                    self.chain.insert(u, (rotation, direction / height));
+                }
+                own.insert(
+                    k,
+                    search::PanoramaPose {
+                        rotation,
+                        direction,
+                        floor_height,
+                    },
+                );
+            }
+            self.peeked.insert((batch[k], (i, j)), peek.clone());
+        }
+        drop(views);
+        for &(k, first) in &firsts {
+            let (t, u) = batch[k];
+            let chained = (u > t + 1).then(|| search::chained_pose(&self.chain, t, u)).flatten();
+            let Some(pose) = chained.or_else(|| own.get(&k).copied()) else {
+                // No better pose: the first round's ranking stands, the peek (its first) kept.
+                if let Some(c) = ranked[k].first_mut() {
+                    (c.predicted_to_overlap, c.matches) = (true, f64::INFINITY);
+                }
+                continue;
+            };
+            let floor = pose.floor_height.map(|height| search::Floor { height, radius_px });
+            let pass = &mut passes[k];
+            for ((score, estimate), &(i, j)) in pass.scores.iter_mut().zip(&pass.estimates).zip(&combinations) {
+                let Some(coarse) = estimate.pose else { continue };
+                let (a, b) = (&self.coarse_specs[i], &self.coarse_specs[j]);
+                let (rotation, translation) = carried_into(a, b, &pose.rotation, &pose.direction);
+                let samples = match coarse.translation {
+                    Some(coarse_translation) => search::retriangulated(
+                        &estimate.depth_samples,
+                        (a, b),
+                        (&coarse.rotation, &coarse_translation),
+                        (&rotation, &translation),
+                    ),
+                    None => Vec::new(),
+                };
+                score.predicted_overlap = search::predicted_overlap_with_floor(
+                    a,
+                    b,
+                    &rotation,
+                    Some(&translation),
+                    &samples,
+                    (&pass.content[0][i], &pass.content[1][j]),
+                    floor,
+                );
+            }
+            let n = self.coarse_specs.len();
+            search::rank_again(
+                &mut ranked[k],
+                first,
+                |(i, j)| pass.scores[i * n + j].predicted_overlap,
+                min_overlap,
+            );
+        }
+        Ok(firsts.len())
     }
 
     /// Evaluates the planned view combinations of each frame pair (t < u) of a batch, refines,
@@ -509,19 +703,37 @@ impl Miner {
         summary: &mut Summary,
         stopped: &dyn Fn() -> Result<(), MineError>,
     ) -> Result<Vec<Vec<Kept>>, MineError> {
+        // The prefilter's second round has made some of the planned calls already (and
+        // counted them); the rest go to the model now, as one batch.
+        let mut known: Vec<Option<PairEstimate>> = Vec::new();
         let mut views = Vec::new();
         for (frame_pair, combinations) in planned {
-            views.extend(combination_views(frames, *frame_pair, &self.specs, combinations)?);
+            for &combination in combinations {
+                let peeked = self.peeked.remove(&(*frame_pair, combination));
+                if peeked.is_none() {
+                    views.extend(combination_views(frames, *frame_pair, &self.specs, &[combination])?);
+                }
+                known.push(peeked);
+            }
         }
+        // A peek the second plan left out (none does: each stays its frame pair's first) was
+        // still a call, counted when it was made.
+        self.peeked.clear();
         let pairs: Vec<(&View, &View)> = views.iter().map(|(a, b)| (a, b)).collect();
-        let estimates = self.model.estimate_batch(&pairs)?;
+        let new_estimates = self.model.estimate_batch(&pairs)?;
         drop(pairs);
         drop(views);
-        summary.model_calls += estimates.len();
+        summary.model_calls += new_estimates.len();
         match found_by {
-            FoundBy::Window => summary.window_calls += estimates.len(),
-            FoundBy::Propagation => summary.propagation_calls += estimates.len(),
+            FoundBy::Window => summary.window_calls += new_estimates.len(),
+            FoundBy::Propagation => summary.propagation_calls += new_estimates.len(),
         }
+        let mut new_estimates = new_estimates.into_iter();
+        let estimates: Vec<PairEstimate> = known
+            .into_iter()
+            .map(|known| known.or_else(|| new_estimates.next()))
+            .collect::<Option<_>>()
+            .ok_or_else(|| MineError::Internal("the model returned fewer estimates than pairs".into()))?;
         // Refine every overlapping combination first: the camera-height prior pools the floor
         // seen by all of a frame pair's view pairs.
         let mut estimates = estimates.into_iter();
@@ -647,15 +859,10 @@ impl Miner {
         Ok(out)
     }
 
-    /// The coarse pass over every combination of frames t and u, in `all_combinations`
-    /// order: explained matches and the overlap the coarse pose predicts, both 0 where the
-    /// estimator found no pose. `None` without a coarse pass.
-    fn coarse_scores(
-        &mut self,
-        frames: &mut Frames,
-        t: usize,
-        u: usize,
-    ) -> Result<Option<Vec<search::CoarseScore>>, MineError> {
+    /// The coarse pass over every combination of frames t and u: explained matches and the
+    /// overlap the coarse pose predicts, both 0 where the estimator found no pose, with the
+    /// estimates and content grids they came from. `None` without a coarse pass.
+    fn coarse_pass(&mut self, frames: &mut Frames, t: usize, u: usize) -> Result<Option<CoarsePass>, MineError> {
         let Some(coarse) = &mut self.coarse else {
             return Ok(None);
         };
@@ -673,28 +880,31 @@ impl Miner {
                 ));
             }
         }
-        Ok(Some(
-            coarse
-                .estimate_batch(&pairs)?
-                .iter()
-                .zip(&pairs)
-                .zip(&combinations)
-                .map(|((e, (a, b)), &(i, j))| match e.pose {
-                    Some(pose) => search::CoarseScore {
-                        matches: e.confidence,
-                        predicted_overlap: search::predicted_overlap(
-                            &a.spec,
-                            &b.spec,
-                            &pose.rotation,
-                            pose.translation.as_ref(),
-                            &e.depth_samples,
-                            (&content[0][i], &content[1][j]),
-                        ),
-                    },
-                    None => search::CoarseScore::default(),
-                })
-                .collect(),
-        ))
+        let estimates = coarse.estimate_batch(&pairs)?;
+        let scores = estimates
+            .iter()
+            .zip(&pairs)
+            .zip(&combinations)
+            .map(|((e, (a, b)), &(i, j))| match e.pose {
+                Some(pose) => search::CoarseScore {
+                    matches: e.confidence,
+                    predicted_overlap: search::predicted_overlap(
+                        &a.spec,
+                        &b.spec,
+                        &pose.rotation,
+                        pose.translation.as_ref(),
+                        &e.depth_samples,
+                        (&content[0][i], &content[1][j]),
+                    ),
+                },
+                None => search::CoarseScore::default(),
+            })
+            .collect();
+        Ok(Some(CoarsePass {
+            scores,
+            estimates,
+            content,
+        }))
     }
 
     /// Maximises μ over yaw and pitch of both views of each start (the frame pair, its views
@@ -957,6 +1167,18 @@ impl Refinement {
             self.since_improvement = 0;
         }
     }
+}
+
+/// A panorama pose (`x_u = R·x_t + t`) carried into the view cameras of `a` (frame t's) and
+/// `b` (frame u's): their relative rotation and translation, the translation's length kept.
+fn carried_into(
+    a: &ViewSpec,
+    b: &ViewSpec,
+    rotation: &Rotation3<f64>,
+    translation: &Vector3<f64>,
+) -> (Rotation3<f64>, Vector3<f64>) {
+    let camera_b = b.camera_from_pano();
+    (camera_b * rotation * a.pano_from_camera(), camera_b * translation)
 }
 
 /// The views of frames t and u that `combinations` pair up, `specs` giving each index's view.
@@ -1370,6 +1592,33 @@ mod tests {
         let stop = || Err(MineError::Stopped);
         let stopped = miner.search_frame_pairs(&mut frames, &planned, FoundBy::Window, &mut Summary::default(), &stop);
         assert!(matches!(stopped, Err(MineError::Stopped)));
+    }
+
+    /// A call the prefilter's second round made (its peek) is the plan's call: the search
+    /// takes it rather than calling the model again, and does not count it twice.
+    #[test]
+    fn a_peeked_call_is_not_made_again() {
+        let (mut miner, mut frames, batches) = peak_miner(0, 2);
+        let specs = miner.specs.clone();
+        let views = (frames.view(0, &specs[3]).unwrap(), frames.view(1, &specs[3]).unwrap());
+        let mut peek = miner.model.estimate(&views.0, &views.1).unwrap();
+        // Marked, so that the kept pair shows which estimate it came from.
+        peek.confidence += 0.5;
+        miner.peeked.insert(((0, 1), (3, 3)), peek.clone());
+        batches.lock().unwrap().clear();
+        let planned = vec![((0, 1), vec![(3, 3), (0, 1), (2, 1)])];
+        let mut summary = Summary::default();
+        let found = miner
+            .search_frame_pairs(&mut frames, &planned, FoundBy::Window, &mut summary, &|| Ok(()))
+            .unwrap();
+        assert_eq!(*batches.lock().unwrap(), vec![2], "only the two calls not yet made");
+        assert_eq!(summary.window_calls, 2);
+        assert!(miner.peeked.is_empty());
+        let kept: Vec<_> = found[0].iter().map(|k| ((k.view_a, k.view_b), k.initial_mu)).collect();
+        assert_eq!(kept.len(), 3, "{kept:?}");
+        assert_eq!(kept[0], ((3, 3), peek.confidence));
+        let fresh = miner.model.estimate(&views.0, &views.1).unwrap();
+        assert_ne!(fresh.confidence, peek.confidence);
     }
 
     /// The coarse estimator takes its guided second look below `coarse_second_look_below`
