@@ -965,15 +965,10 @@ impl Miner {
         let mut gains = Vec::new();
         // Each frame pair's view pairs (indices into `kept`), and whether each agrees with its
         // frame pair's largest agreeing group: found once, for the rows and the frame poses.
-        let mut by_frames: BTreeMap<(usize, usize), Vec<usize>> = BTreeMap::new();
-        for (n, k) in kept.iter().enumerate() {
-            by_frames.entry((k.t, k.u)).or_default().push(n);
-        }
-        let members = |list: &[usize]| list.iter().map(|&n| &kept[n]).collect::<Vec<_>>();
+        let by_frames = agreeing_by_frame_pair(&kept, self.config.frame_pose_agreement_deg);
         let mut agrees = vec![false; kept.len()];
-        for list in by_frames.values() {
-            let agreeing = agreeing_kept(&members(list), self.config.frame_pose_agreement_deg);
-            for (&n, a) in list.iter().zip(agreeing) {
+        for (list, agreeing) in by_frames.values() {
+            for (&n, &a) in list.iter().zip(agreeing) {
                 agrees[n] = a;
             }
         }
@@ -1025,9 +1020,9 @@ impl Miner {
         };
         let frame_pairs = by_frames
             .iter()
-            .map(|(&(t, u), list)| {
-                let agreeing: Vec<bool> = list.iter().map(|&n| agrees[n]).collect();
-                frame_pair(frames[t].index, frames[u].index, &members(list), &agreeing)
+            .map(|(&(t, u), (list, agreeing))| {
+                let members: Vec<&Kept> = list.iter().map(|&n| &kept[n]).collect();
+                frame_pair(frames[t].index, frames[u].index, &members, agreeing)
             })
             .collect();
         Mined {
@@ -1238,26 +1233,55 @@ fn pano_rotation(views: &(ViewSpec, ViewSpec), estimate: &PairEstimate) -> Optio
 }
 
 /// Which view pairs (refined views and estimate) of one frame pair agree on its panorama
-/// rotation (`huginn_core::consensus::agreeing_rotations`, weighted by μ); a view pair with
-/// no pose agrees with nothing.
+/// rotation (`huginn_core::consensus::agreeing_rotations_with_prior`, weighted by μ, a tie in
+/// count going to the group that `prior` bears out); a view pair with no pose agrees with
+/// nothing.
 fn agreeing_view_pairs<'a>(
     view_pairs: impl Iterator<Item = (&'a (ViewSpec, ViewSpec), &'a PairEstimate)>,
     max_deg: f64,
+    prior: Option<&Rotation3<f64>>,
 ) -> Vec<bool> {
     let rotations: Vec<Option<(Rotation3<f64>, f64)>> = view_pairs
         .map(|(views, estimate)| pano_rotation(views, estimate).map(|r| (r, estimate.confidence.max(1e-9))))
         .collect();
     let posed: Vec<(Rotation3<f64>, f64)> = rotations.iter().flatten().copied().collect();
-    let mut group = huginn_core::consensus::agreeing_rotations(&posed, max_deg).into_iter();
+    let mut group = huginn_core::consensus::agreeing_rotations_with_prior(&posed, max_deg, prior).into_iter();
     rotations
         .iter()
         .map(|r| r.is_some() && group.next().unwrap_or(false))
         .collect()
 }
 
-/// [`agreeing_view_pairs`] of one frame pair's kept pairs.
-fn agreeing_kept(list: &[&Kept], agreement_deg: f64) -> Vec<bool> {
-    agreeing_view_pairs(list.iter().map(|k| (&k.refined, &k.estimate)), agreement_deg)
+/// [`agreeing_view_pairs`] of one frame pair's kept pairs, a tie in count settled by `prior`.
+fn agreeing_kept(list: &[&Kept], agreement_deg: f64, prior: Option<&Rotation3<f64>>) -> Vec<bool> {
+    agreeing_view_pairs(list.iter().map(|k| (&k.refined, &k.estimate)), agreement_deg, prior)
+}
+
+/// Each frame pair's kept pairs (indices into `kept`) and whether each agrees with its frame
+/// pair's largest agreeing group ([`agreeing_kept`]). Neighbouring frame pairs (u − 1, u) are
+/// decided first; a frame pair further apart settles a tie in count by its neighbours'
+/// rotations chained from t to u (`huginn_core::consensus::chained_rotation`), evidence
+/// independent of its own view pairs.
+fn agreeing_by_frame_pair(kept: &[Kept], agreement_deg: f64) -> BTreeMap<(usize, usize), (Vec<usize>, Vec<bool>)> {
+    let mut by_frames: BTreeMap<(usize, usize), Vec<usize>> = BTreeMap::new();
+    for (n, k) in kept.iter().enumerate() {
+        by_frames.entry((k.t, k.u)).or_default().push(n);
+    }
+    let members = |list: &[usize]| list.iter().map(|&n| &kept[n]).collect::<Vec<_>>();
+    let mut steps = BTreeMap::new();
+    let mut out = BTreeMap::new();
+    for (&(t, u), list) in by_frames.iter().filter(|((t, u), _)| *u == t + 1) {
+        let view_pairs = members(list);
+        let agreeing = agreeing_kept(&view_pairs, agreement_deg, None);
+        steps.insert(u, pano_pose(&view_pairs, &agreeing).rotation);
+        out.insert((t, u), (list.clone(), agreeing));
+    }
+    for (&(t, u), list) in by_frames.iter().filter(|((t, u), _)| *u > t + 1) {
+        let prior = huginn_core::consensus::chained_rotation(&steps, t, u);
+        let agreeing = agreeing_kept(&members(list), agreement_deg, prior.as_ref());
+        out.insert((t, u), (list.clone(), agreeing));
+    }
+    out
 }
 
 /// The frame pair's pose over the view pairs of `list` that agree on its rotation
@@ -1335,19 +1359,13 @@ fn frame_pair(frame_a: u32, frame_b: u32, list: &[&Kept], agreeing: &[bool]) -> 
 /// Every view pair of the frame pair gets the baseline along its own translation. A baseline
 /// under `min_translation_m` makes its view pairs near-duplicates, dropped as the others are.
 fn graph_scales(kept: &mut Vec<Kept>, config: &MineConfig, summary: &mut Summary) {
-    let mut by_frames: BTreeMap<(usize, usize), Vec<usize>> = BTreeMap::new();
-    for (n, k) in kept.iter().enumerate() {
-        by_frames.entry((k.t, k.u)).or_default().push(n);
-    }
+    let by_frames = agreeing_by_frame_pair(kept, config.frame_pose_agreement_deg);
     let mut poses = Vec::new();
     let mut weights = Vec::new();
     let mut members = Vec::new();
-    for (&frames, list) in &by_frames {
+    for (&frames, (list, agreeing)) in &by_frames {
         let view_pairs: Vec<&Kept> = list.iter().map(|&n| &kept[n]).collect();
-        let pose = pano_pose(
-            &view_pairs,
-            &agreeing_kept(&view_pairs, config.frame_pose_agreement_deg),
-        );
+        let pose = pano_pose(&view_pairs, agreeing);
         let (translation, metric) = match (pose.metric, pose.direction) {
             (Some((t, _, ScaleSource::DepthModel)), _) => (t, Some(CoreScaleSource::DepthModel)),
             (Some((t, _, ScaleSource::CameraHeight)), _) => (t, Some(CoreScaleSource::CameraHeight)),
