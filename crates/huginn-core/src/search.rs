@@ -257,29 +257,7 @@ fn residual_spread(image: &image::RgbImage, (x0, x1): (usize, usize), (y0, y1): 
     Some(variance.max(0.0).sqrt())
 }
 
-/// The overlap a relative pose (`x_b = R·x_a + t`) predicts for views `a` and `b`: of a grid of
-/// each view's pixels, the share that holds content (`content`, a's and b's [`ContentGrid`])
-/// and lands inside the other view, the smaller of the two ways. Each grid ray meets the scene
-/// at the depth of the pose's triangulated samples (`samples`, in a's frame, in the unit of
-/// `t`) nearest to its pixel, in a's image one way and b's the other; with no translation or
-/// no samples the scene is at infinity and only the rotation counts. Why per pixel rather than
-/// one plane at the median depth: a street's or room's near side and far side move apart as
-/// the camera moves, and which of them a view's edge holds decides whether a combination
-/// shares 20% or 35%; on the nine 7-s calibration scenes the prefilter's recall rose from
-/// 0.862 to 0.878 at the same calls. A coarse figure, made to rank combinations, not to
-/// measure them: occlusion is not modelled.
-pub fn predicted_overlap(
-    a: &ViewSpec,
-    b: &ViewSpec,
-    rotation_b_from_a: &Rotation3<f64>,
-    translation: Option<&Vector3<f64>>,
-    samples: &[DepthSample],
-    content: (&ContentGrid, &ContentGrid),
-) -> f64 {
-    predicted_overlap_with_floor(a, b, rotation_b_from_a, translation, samples, content, None)
-}
-
-/// A floor plane for [`predicted_overlap_with_floor`]: `height` below both cameras, in the
+/// A floor plane for [`predicted_overlap`]: `height` below both cameras, in the
 /// unit of the translation, in the level frames of each view's `pano_from_camera` (the two
 /// panoramas are taken at one camera height). A grid ray below the horizon with no sample
 /// within `radius_px` of its pixel meets the nearer of the floor and the nearest sample (a
@@ -293,8 +271,21 @@ pub struct Floor {
     pub radius_px: f64,
 }
 
-/// [`predicted_overlap`] with an optional [`Floor`]; without one the same figure.
-pub fn predicted_overlap_with_floor(
+/// The overlap a relative pose (`x_b = R·x_a + t`) predicts for views `a` and `b`: of a grid of
+/// each view's pixels, the share that holds content (`content`, a's and b's [`ContentGrid`])
+/// and lands inside the other view, the smaller of the two ways. Each grid ray meets the scene
+/// at the depth of the pose's triangulated samples (`samples`, in a's frame, in the unit of
+/// `t`) nearest to its pixel, in a's image one way and b's the other; with no translation or
+/// no samples the scene is at infinity and only the rotation counts. Why per pixel rather than
+/// one plane at the median depth: a street's or room's near side and far side move apart as
+/// the camera moves, and which of them a view's edge holds decides whether a combination
+/// shares 20% or 35%; on the nine 7-s calibration scenes the prefilter's recall rose from
+/// 0.862 to 0.878 at the same calls. A coarse figure, made to rank combinations, not to
+/// measure them: occlusion is not modelled.
+///
+/// With a [`floor`](Floor), a ray below the horizon with no sample near its pixel meets the
+/// floor, or the nearer sample, instead (the prefilter's second round).
+pub fn predicted_overlap(
     a: &ViewSpec,
     b: &ViewSpec,
     rotation_b_from_a: &Rotation3<f64>,
@@ -745,7 +736,7 @@ mod tests {
     #[test]
     fn predicted_overlap_follows_the_views_geometry() {
         let a = ViewSpec::square(0.0, 0.0, 90.0, 64);
-        let overlap = |b: &ViewSpec| predicted_overlap(&a, b, &relative_rotation(&a, b), None, &[], ALL);
+        let overlap = |b: &ViewSpec| predicted_overlap(&a, b, &relative_rotation(&a, b), None, &[], ALL, None);
         // Views of one place: the same view overlaps wholly, a quarter turn (90° field) not
         // at all, half of it about half.
         assert!(overlap(&a) > 0.99);
@@ -764,10 +755,10 @@ mod tests {
             })
             .collect();
         let forward = Vector3::new(0.0, 0.0, -1.0);
-        let towards = predicted_overlap(&a, &a, &Rotation3::identity(), Some(&forward), &samples, ALL);
+        let towards = predicted_overlap(&a, &a, &Rotation3::identity(), Some(&forward), &samples, ALL, None);
         assert!((0.2..0.3).contains(&towards), "{towards}");
         // The same step without samples counts the rotation only.
-        assert!(predicted_overlap(&a, &a, &Rotation3::identity(), Some(&forward), &[], ALL) > 0.99);
+        assert!(predicted_overlap(&a, &a, &Rotation3::identity(), Some(&forward), &[], ALL, None) > 0.99);
     }
 
     /// A 64×64 view whose top half is a smooth sky-like gradient and bottom half a
@@ -814,7 +805,7 @@ mod tests {
     fn predicted_overlap_counts_only_the_cells_that_hold_content() {
         let a = ViewSpec::square(0.0, 0.0, 90.0, 64);
         let sky = ContentGrid::of_image(&sky_over_ground(), 0.02);
-        let same = |content| predicted_overlap(&a, &a, &Rotation3::identity(), None, &[], content);
+        let same = |content| predicted_overlap(&a, &a, &Rotation3::identity(), None, &[], content, None);
         assert!(same(ALL) > 0.99);
         // The same two views share only their ground: half of each view.
         assert!((same((&sky, &sky)) - 0.5).abs() < 1e-9);
@@ -822,8 +813,16 @@ mod tests {
         assert!((same((&sky, &EVERYWHERE)) - 0.5).abs() < 1e-9);
         // Looking 45° up, b sees a's sky half; a's ground lands below b's frame.
         let up = ViewSpec::square(0.0, 45.0, 90.0, 64);
-        let looking_up = predicted_overlap(&a, &up, &relative_rotation(&a, &up), None, &[], (&sky, &EVERYWHERE));
-        let whole = predicted_overlap(&a, &up, &relative_rotation(&a, &up), None, &[], ALL);
+        let looking_up = predicted_overlap(
+            &a,
+            &up,
+            &relative_rotation(&a, &up),
+            None,
+            &[],
+            (&sky, &EVERYWHERE),
+            None,
+        );
+        let whole = predicted_overlap(&a, &up, &relative_rotation(&a, &up), None, &[], ALL, None);
         assert!(whole > 0.35 && looking_up < 0.05, "{whole} {looking_up}");
     }
 
@@ -843,7 +842,7 @@ mod tests {
         let mut samples: Vec<DepthSample> = [8.0, 24.0].into_iter().map(|u| sample(u, 32.0, 1.0)).collect();
         samples.extend([36.0, 44.0, 52.0, 60.0].into_iter().map(|u| sample(u, 32.0, 100.0)));
         let right = Vector3::new(-0.5, 0.0, 0.0);
-        let shared = predicted_overlap(&a, &a, &Rotation3::identity(), Some(&right), &samples, ALL);
+        let shared = predicted_overlap(&a, &a, &Rotation3::identity(), Some(&right), &samples, ALL, None);
         // The near half's left half leaves b's view: three quarters of a's view stay in it.
         assert!((0.7..0.8).contains(&shared), "{shared}");
     }
@@ -865,13 +864,8 @@ mod tests {
             })
             .collect();
         let ahead = -(a.camera_from_pano() * Vector3::z());
-        let overlap =
-            |floor| predicted_overlap_with_floor(&a, &a, &Rotation3::identity(), Some(&ahead), &far, ALL, floor);
+        let overlap = |floor| predicted_overlap(&a, &a, &Rotation3::identity(), Some(&ahead), &far, ALL, floor);
         let without = overlap(None);
-        assert_eq!(
-            without,
-            predicted_overlap(&a, &a, &Rotation3::identity(), Some(&ahead), &far, ALL)
-        );
         let floor = |height| Some(Floor { height, radius_px: 6.0 });
         let with_floor = overlap(floor(1.0));
         assert!(without > 0.85 && with_floor < without - 0.2, "{without} {with_floor}");

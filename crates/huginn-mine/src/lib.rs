@@ -553,7 +553,7 @@ impl Miner {
     /// `self.chain`; a frame pair further apart takes its pose and floor height from the chain
     /// of its neighbours where it is whole ([`search::chained_pose`]), else its own. Each frame
     /// pair's combinations are then scored again with the floor
-    /// ([`search::predicted_overlap_with_floor`]) and ranked again ([`search::rank_again`]),
+    /// ([`search::predicted_overlap`]) and ranked again ([`search::rank_again`]),
     /// the peek first. Returns the calls made. Why: the coarse pose and the coarse depth, which
     /// leaves out the ground, are where the first round's ranking goes wrong; on the nine
     /// calibration scenes the true pose and depth would find 356 of the 376 true pairs against
@@ -668,7 +668,7 @@ impl Miner {
                     ),
                     None => Vec::new(),
                 };
-                score.predicted_overlap = search::predicted_overlap_with_floor(
+                score.predicted_overlap = search::predicted_overlap(
                     a,
                     b,
                     &rotation,
@@ -895,6 +895,7 @@ impl Miner {
                         pose.translation.as_ref(),
                         &e.depth_samples,
                         (&content[0][i], &content[1][j]),
+                        None,
                     ),
                 },
                 None => search::CoarseScore::default(),
