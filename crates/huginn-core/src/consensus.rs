@@ -32,7 +32,7 @@ pub fn agreeing_rotations(rotations: &[(Rotation3<f64>, f64)], max_deg: f64) -> 
 /// (the neighbouring frame pairs' rotations, chained: [`chained_rotation`]) settles what the
 /// count cannot. Why: on the loop at seed 3 a frame pair three frames apart kept two view pairs
 /// that disagree, the wrong one with 419 matches against 346, and by weight its pose was 15°
-/// off (20° in direction); with its neighbours' chained rotation as the prior, 1° (3°).
+/// off (21° in direction); with its neighbours' chained rotation as the prior, 1° (3°).
 pub fn agreeing_rotations_with_prior(
     rotations: &[(Rotation3<f64>, f64)],
     max_deg: f64,
