@@ -589,8 +589,8 @@ impl Miner {
         };
         let combinations = search::all_combinations(self.coarse_specs.len());
         let mut own: BTreeMap<usize, search::PanoramaPose> = BTreeMap::new();
-        for (&(k, (i, j)), (peek, (view_a, _))) in firsts.iter().zip(peeks.iter().zip(&views)) {
-            let passed = self.passes(peek);
+        for (&(k, (i, j)), (peek, (view_a, _))) in firsts.iter().zip(peeks.into_iter().zip(&views)) {
+            let passed = self.passes(&peek);
             if let Some(pose) = peek.pose.filter(|_| passed)
                 && let Some(translation) = pose.translation
             {
@@ -640,7 +640,7 @@ impl Miner {
                     },
                 );
             }
-            self.peeked.insert((batch[k], (i, j)), peek.clone());
+            self.peeked.insert((batch[k], (i, j)), peek);
         }
         drop(views);
         for &(k, first) in &firsts {
